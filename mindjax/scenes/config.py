@@ -7,8 +7,14 @@ import dataclasses
 from mindjax.scenes.catalogue import ROOM_TYPES
 
 # The agent's body as the navigation grid and the physics both see it.
-AGENT_RADIUS = 0.2  # m, radius of the agent's vertical capsule
+AGENT_RADIUS = 0.2  # m, radius of the agent's body (a vertical capsule)
 AGENT_TOP = 1.5  # m, boxes whose bottom is above this do not block the agent
+# MJX reports a box contact only once the shapes overlap, and one physics substep
+# moves the agent up to 5 cm, so the collision sphere carries a skin this thick
+# around the body: the skin takes the overlap before the contact solver stops the
+# agent, and the body itself stays clear (mindjax.sim.physics).
+CONTACT_SKIN = 0.04  # m
+CLEARANCE = AGENT_RADIUS + CONTACT_SKIN  # m, how far the agent's centre stays from obstacles
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,7 +32,7 @@ class HouseConfig:
     on_top_prob: float = 0.6  # chance that a surface object gets a small object on it
     in_prior_prob: float = 0.85  # chance an object is drawn from the room type's prior (else any kind)
     cell_size: float = 0.1  # m, navigation grid resolution
-    agent_radius: float = AGENT_RADIUS  # m, obstacles are dilated by this in the navigation grid
+    agent_radius: float = CLEARANCE  # m, obstacles are dilated by this in the navigation grid
 
     def __post_init__(self):
         def bad(field, why):

@@ -346,8 +346,9 @@ class _Builder:
                                 used_kinds.add(sk.name)
 
     def _grid_free(self, extra=None):
-        c = np.asarray(self.center + ([extra[0]] if extra else []), float).reshape(-1, 3)
-        h = np.asarray(self.half + ([extra[1]] if extra else []), float).reshape(-1, 3)
+        # float32, exactly as the House stores its boxes, so this grid is the house's nav_grid()
+        c = np.asarray(self.center + ([extra[0]] if extra else []), np.float32).reshape(-1, 3)
+        h = np.asarray(self.half + ([extra[1]] if extra else []), np.float32).reshape(-1, 3)
         return navigation.occupancy_grid(
             c, h, (0.0, 0.0, *self.size), (-GRID_PAD, -GRID_PAD), self.cfg.cell_size,
             self.cfg.grid_shape, self.cfg.agent_radius, AGENT_TOP,
@@ -411,10 +412,11 @@ class _Builder:
     def _keeps_floor_connected(self, parts):
         free = self._free
         for lo, hi in parts:
-            if lo[2] >= AGENT_TOP:
-                continue
+            # the boxes as the House will store them (float32), so that its nav_grid() keeps one component
+            # (occupancy_grid itself skips boxes above AGENT_TOP)
             free = free & navigation.occupancy_grid(
-                ((lo + hi) / 2)[None], ((hi - lo) / 2)[None], (-1e9, -1e9, 1e9, 1e9), (-GRID_PAD, -GRID_PAD),
+                np.float32((lo + hi) / 2)[None], np.float32((hi - lo) / 2)[None], (-1e9, -1e9, 1e9, 1e9),
+                (-GRID_PAD, -GRID_PAD),
                 self.cfg.cell_size, self.cfg.grid_shape, self.cfg.agent_radius, AGENT_TOP,
             )
         if navigation.n_components(free) != 1:

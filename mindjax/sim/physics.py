@@ -1,0 +1,209 @@
+"""Agent physics in MuJoCo MJX.
+
+One MJX model template serves every house: it holds `max_boxes` static box
+geoms (plus floor and ceiling) and the agent, a body on planar joints (slide x,
+slide y, hinge yaw) whose collider is a sphere at CONTACT_Z. A house enters the model through the
+batched geom fields only (`house_model`), the way MJX domain randomisation
+vmaps Model fields; so a batch of different houses shares one compiled step.
+
+A primitive action is carried out by `substeps` calls of `mjx.step` after the
+joint velocities are set to the action's constant rate: in free space the
+agent moves exactly 0.25 m or turns exactly 9 degrees; against a wall or
+furniture the contact constraint stops it.
+
+Contacts: the house's boxes are visual geoms of the model (they never collide
+themselves); before each action the `contact_slots` boxes nearest to the agent
+(exact footprint distance, among boxes that reach into the agent's height) are
+copied into as many collision slots. The agent moves at most `forward_m` in
+one action, so only boxes within `forward_m + agent_radius` can be touched;
+the slots hold far more than that. This keeps MJX's collision work to a few
+sphere-box pairs instead of one per box, and, unlike MJX's bounding-sphere
+culling (max_geom_pairs), never skips a small box beside a long wall.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from mindjax.scenes.arrays import PARK_Z, SceneArrays
+from mindjax.scenes.config import AGENT_RADIUS, AGENT_TOP, CONTACT_SKIN
+
+FORWARD, TURN_LEFT, TURN_RIGHT, STOP = 0, 1, 2, 3
+NUM_ACTIONS = 4
+ACTION_NAMES = ("forward", "turn_left", "turn_right", "stop")
+
+
+@dataclasses.dataclass(frozen=True)
+class PhysicsConfig:
+    max_boxes: int = 160  # box slots of the shared template (houses are padded to this)
+    forward_m: float = 0.25
+    turn_deg: float = 9.0
+    substeps: int = 5  # mjx.step calls per primitive action
+    timestep: float = 0.02  # s per mjx.step
+    agent_radius: float = AGENT_RADIUS  # m, the body
+    contact_skin: float = CONTACT_SKIN  # m around the body in the collision sphere (see scenes.config)
+    contact_slots: int = 8  # boxes nearest the agent that take part in contact each action
+
+    def __post_init__(self):
+        for f in ("max_boxes", "substeps", "contact_slots"):
+            v = getattr(self, f)
+            if not isinstance(v, int) or v <= 0:
+                raise ValueError(f"PhysicsConfig.{f}: must be a positive integer (got {v!r})")
+        if not isinstance(self.contact_skin, (int, float)) or self.contact_skin < 0:
+            raise ValueError(f"PhysicsConfig.contact_skin: must be >= 0 (got {self.contact_skin!r})")
+        for f in ("forward_m", "turn_deg", "timestep", "agent_radius"):
+            v = getattr(self, f)
+            if not isinstance(v, (int, float)) or not v > 0:
+                raise ValueError(f"PhysicsConfig.{f}: must be a positive number (got {v!r})")
+
+    @property
+    def duration(self) -> float:
+        return self.substeps * self.timestep
+
+
+# Height of the centre of the agent's collision sphere. Every box that reaches into the agent's
+# height range [0, AGENT_TOP) is handed to the contact solver as a proxy spanning this height, so the
+# sphere meets it on its equator: contact is then exactly the 2-D disc-against-footprint contact that
+# the navigation grid assumes, whatever the box's real height. (MJX's capsule-box test misses contacts
+# where a vertical capsule meets a vertical box edge, so the collider is a sphere.)
+CONTACT_Z = 0.75
+
+
+def template_mjcf(config: PhysicsConfig) -> str:
+    """MJCF of the shared template: floor, ceiling, `max_boxes` parked boxes and the agent."""
+    r = config.agent_radius + config.contact_skin
+    boxes = "\n".join(
+        f'    <geom name="box_{i}" type="box" pos="0 0 {PARK_Z}" size="0.01 0.01 0.01" contype="0" conaffinity="0"/>'
+        for i in range(config.max_boxes)
+    )
+    slots = "\n".join(
+        f'    <geom name="contact_{i}" type="box" pos="0 0 {PARK_Z}" size="0.01 0.01 0.01" contype="1" conaffinity="0" group="3"/>'
+        for i in range(config.contact_slots)
+    )
+    return f"""<mujoco model="mindjax_template">
+  <option timestep="{config.timestep}" gravity="0 0 0" integrator="Euler" cone="pyramidal" solver="Newton"
+          iterations="4" ls_iterations="4">
+    <flag eulerdamp="disable"/>
+  </option>
+  <asset><material name="plain" rgba="1 1 1 1"/></asset>
+  <default><geom condim="1" material="plain" solref="0.04 1" solimp="0.99 0.999 0.001" margin="0"/></default>
+  <worldbody>
+    <geom name="floor" type="box" pos="0 0 -0.05" size="50 50 0.05" contype="0" conaffinity="0"/>
+    <geom name="ceiling" type="box" pos="0 0 {PARK_Z}" size="50 50 0.05" contype="0" conaffinity="0"/>
+{boxes}
+{slots}
+    <body name="agent">
+      <joint name="x" type="slide" axis="1 0 0" damping="0"/>
+      <joint name="y" type="slide" axis="0 1 0" damping="0"/>
+      <joint name="yaw" type="hinge" axis="0 0 1" damping="0"/>
+      <geom name="agent" type="sphere" pos="0 0 {CONTACT_Z}" size="{r}" mass="30" contype="0" conaffinity="1"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+class Physics:
+    """The shared MJX template and the pure functions that move the agent."""
+
+    def __init__(self, config: PhysicsConfig = PhysicsConfig()):
+        self.config = config
+        self.mj_model = mujoco.MjModel.from_xml_string(template_mjcf(config))
+        self.model = mjx.put_model(self.mj_model)
+        self.first_box = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "box_0")
+        self.first_slot = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "contact_0")
+        self.floor = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        self.ceiling = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "ceiling")
+
+    # -- houses as Model fields ---------------------------------------------------------
+
+    def house_model(self, scene: SceneArrays) -> mjx.Model:
+        """The template with one house's boxes, floor and ceiling written into its geom fields."""
+        n = self.config.max_boxes
+        if scene.box_center.shape[-2] != n:
+            raise ValueError(
+                f"scene has {scene.box_center.shape[-2]} box slots but PhysicsConfig.max_boxes={n}; "
+                f"build it with house.to_arrays({n})"
+            )
+        b = scene.bounds
+        floor_c = jnp.stack([(b[0] + b[2]) / 2, (b[1] + b[3]) / 2, -0.05])
+        floor_h = jnp.stack([(b[2] - b[0]) / 2, (b[3] - b[1]) / 2, 0.05])
+        ceil_c = floor_c.at[2].set(scene.wall_height + 0.05)
+        s, f, c = self.first_box, self.floor, self.ceiling
+        pos = self.model.geom_pos.at[s:s + n].set(scene.box_center).at[f].set(floor_c).at[c].set(ceil_c)
+        size = self.model.geom_size.at[s:s + n].set(scene.box_half).at[f].set(floor_h).at[c].set(floor_h)
+        rbound = self.model.geom_rbound.at[s:s + n].set(jnp.linalg.norm(scene.box_half, axis=-1))
+        rbound = rbound.at[f].set(jnp.linalg.norm(floor_h)).at[c].set(jnp.linalg.norm(floor_h))
+        rgba = self.model.geom_rgba.at[s:s + n].set(scene.box_rgba)
+        return self.model.replace(geom_pos=pos, geom_size=size, geom_rbound=rbound, geom_rgba=rgba)
+
+    def batched_house_model(self, scenes: SceneArrays):
+        """(model, in_axes) for a batch of houses, MJX domain-randomisation style."""
+        model = jax.vmap(self.house_model)(scenes)
+        in_axes = jax.tree_util.tree_map(lambda _: None, self.model)
+        in_axes = in_axes.tree_replace({"geom_pos": 0, "geom_size": 0, "geom_rbound": 0, "geom_rgba": 0})
+        return model, in_axes
+
+    # -- agent state ----------------------------------------------------------------------
+
+    def make_data(self, model: mjx.Model, pose) -> mjx.Data:
+        data = mjx.make_data(model)
+        data = data.replace(qpos=jnp.asarray(pose, jnp.float32))
+        return mjx.forward(model, data)
+
+    @staticmethod
+    def pose(data: mjx.Data) -> jax.Array:
+        return data.qpos[:3]
+
+    def with_contacts_near(self, model: mjx.Model, xy) -> mjx.Model:
+        """The model with its collision slots holding the house boxes nearest to the point xy."""
+        s, n, k = self.first_box, self.config.max_boxes, self.config.contact_slots
+        center = model.geom_pos[s:s + n]
+        half = model.geom_size[s:s + n]
+        gap = jnp.maximum(jnp.abs(center[:, :2] - xy) - half[:, :2], 0.0)
+        dist = jnp.linalg.norm(gap, axis=-1)
+        reaches = (center[:, 2] - half[:, 2] < AGENT_TOP) & (center[:, 2] + half[:, 2] > 0.0)
+        _, near = jax.lax.top_k(-jnp.where(reaches, dist, jnp.inf), k)
+        ok = reaches[near][:, None]
+        # the proxy: the box's footprint, spanning the height of the agent's collision sphere
+        c = jnp.where(ok, center[near].at[:, 2].set(CONTACT_Z), jnp.array([0.0, 0.0, PARK_Z]))
+        h = jnp.where(ok, half[near].at[:, 2].set(0.1), 0.01)
+        t = self.first_slot
+        return model.replace(
+            geom_pos=model.geom_pos.at[t:t + k].set(c),
+            geom_size=model.geom_size.at[t:t + k].set(h),
+            geom_rbound=model.geom_rbound.at[t:t + k].set(jnp.linalg.norm(h, axis=-1)),
+        )
+
+    def act(self, model: mjx.Model, data: mjx.Data, action) -> mjx.Data:
+        """Carry out one primitive action (stop leaves the agent where it is)."""
+        cfg = self.config
+        model = self.with_contacts_near(model, data.qpos[:2])
+        yaw = data.qpos[2]
+        speed = cfg.forward_m / cfg.duration
+        omega = math.radians(cfg.turn_deg) / cfg.duration
+        fwd = (action == FORWARD).astype(jnp.float32)
+        turn = (action == TURN_LEFT).astype(jnp.float32) - (action == TURN_RIGHT).astype(jnp.float32)
+        qvel = jnp.stack([fwd * speed * jnp.cos(yaw), fwd * speed * jnp.sin(yaw), turn * omega])
+
+        def substep(d, _):
+            return mjx.step(model, d), None
+
+        # the rate is set once: free of contact it is kept exactly (no gravity, no damping);
+        # a contact removes the velocity into the obstacle and nothing puts it back
+        moved, _ = jax.lax.scan(substep, data.replace(qvel=qvel), None, length=cfg.substeps)
+        # a turn ends exactly 9 degrees on (the hinge integrates the same rate each substep)
+        moved = moved.replace(qvel=jnp.zeros_like(moved.qvel))
+        stay = (action == STOP) | ~((action >= 0) & (action < NUM_ACTIONS))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(stay, a, b), data, moved)
+
+
+def wrap_angle(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
