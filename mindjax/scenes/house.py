@@ -11,6 +11,8 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from mindjax.scenes import navigation
@@ -152,7 +154,7 @@ class House:
             rect[r.index] = r.rect
             rtype[r.index] = ROOM_TYPES.index(r.type)
         free, origin = self.nav_grid()
-        return SceneArrays(
+        arrays = SceneArrays(
             box_center=center, box_half=half, box_rgba=rgba, box_is_wall=is_wall, box_object=obj,
             box_mask=mask, room_rect=rect, room_type=rtype, room_mask=rtype >= 0,
             bounds=np.asarray(self.bounds, np.float32),
@@ -160,6 +162,7 @@ class House:
             free=free, grid_origin=np.asarray(origin, np.float32),
             cell_size=np.float32(self.config.cell_size), n_boxes=np.int32(n),
         )
+        return jax.tree_util.tree_map(jnp.asarray, arrays)
 
 
 # ---------------------------------------------------------------------------
