@@ -71,12 +71,12 @@ def cmd_demo(args) -> int:
     bar.update()
     bar.set_postfix_str(steps[1])
 
-    @jax.jit
-    def run(key):
-        state = env.reset(key, scene, Episode(start, target))
+    @jax.jit  # the house is an argument, not a constant: one compile serves every house
+    def run(key, scene, episode):
+        state = env.reset(key, scene, episode)
         return rollout(env, expert_policy(env), state, key, args.steps)
 
-    final, traj = run(jax.random.key(args.seed))
+    final, traj = run(jax.random.key(args.seed), scene, Episode(start, target))
     traj = jax.tree_util.tree_map(np.asarray, traj)
     n = int(np.argmax(traj.done)) + 1 if traj.done.any() else args.steps
     poses = np.concatenate([traj.pose[:n], np.asarray(final.pose)[None]])

@@ -213,20 +213,20 @@ def render(scene: SceneArrays, pose, config: CameraConfig = CameraConfig()) -> F
     hy = oy + t_h * hdir[None, :, 1]
     hz = ez + t_h * tan_phi
     sid = jnp.clip(seg, 0, None)
-    base = scene.box_rgba[sid, :3]
-    # walls look like the room they face: sample the room just in front of the hit
-    back = jnp.minimum(t_h, 0.08)
-    wroom = room_type_at(scene, jnp.stack([hx - back * hdir[None, :, 0], hy - back * hdir[None, :, 1]], -1))
-    wr = jnp.clip(wroom, 0, None)
-    along = jnp.where(face_axis == 0, hy, hx)
-    wall_rgb = jnp.where((wroom >= 0)[..., None], jnp.asarray(_WALL_RGB)[wr], 0.85)
-    wall_rgb = wall_rgb * _pattern(jnp.where(wroom >= 0, jnp.asarray(_WALL_PAT)[wr], 0), along, along, hz)[..., None]
-    base = jnp.where((scene.box_is_wall[sid] & (seg >= 0))[..., None], wall_rgb, base)
-    froom = room_type_at(scene, jnp.stack([hx, hy], -1))
-    fr = jnp.clip(froom, 0, None)
-    floor_rgb = jnp.where((froom >= 0)[..., None], jnp.asarray(_FLOOR_RGB)[fr], jnp.asarray(HALLWAY_FLOOR_RGB))
-    floor_rgb = floor_rgb * _pattern(jnp.where(froom >= 0, jnp.asarray(_FLOOR_PAT)[fr], 0), hx, hy, hz)[..., None]
-    base = jnp.where((seg == SEG_FLOOR)[..., None], floor_rgb, base)
+    is_wall = scene.box_is_wall[sid] & (seg >= 0)
+    is_floor = seg == SEG_FLOOR
+    # floors and walls look like the room they belong to: the room under a floor hit, and for a
+    # wall the room just in front of the hit (on the camera's side); one lookup per pixel
+    back = jnp.where(is_wall, jnp.minimum(t_h, 0.08), 0.0)
+    room = room_type_at(scene, jnp.stack([hx - back * hdir[None, :, 0], hy - back * hdir[None, :, 1]], -1))
+    r = jnp.clip(room, 0, None)
+    along = jnp.where(face_axis == 0, hy, hx)  # horizontal coordinate along a wall face
+    pat = jnp.where(is_floor, jnp.asarray(_FLOOR_PAT)[r], jnp.asarray(_WALL_PAT)[r])
+    pat = jnp.where(room >= 0, pat, -1)
+    look = jnp.where(is_floor[..., None], jnp.asarray(_FLOOR_RGB)[r], jnp.asarray(_WALL_RGB)[r])
+    look = jnp.where((room >= 0)[..., None], look, jnp.where(is_floor[..., None], jnp.asarray(HALLWAY_FLOOR_RGB), 0.85))
+    look = look * _pattern(pat, jnp.where(is_floor, hx, along), jnp.where(is_floor, hy, along), hz)[..., None]
+    base = jnp.where((is_wall | is_floor)[..., None], look, scene.box_rgba[sid, :3])
     base = jnp.where((seg == SEG_CEILING)[..., None], jnp.asarray(CEILING_RGB), base)
     # shading by face: top faces brightest, y faces darker than x faces, undersides darkest
     shade = jnp.where(face_axis == 0, 0.85, 0.7)

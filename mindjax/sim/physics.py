@@ -146,9 +146,12 @@ class Physics:
 
     def batched_house_model(self, scenes: SceneArrays):
         """(model, in_axes) for a batch of houses, MJX domain-randomisation style."""
-        model = jax.vmap(self.house_model)(scenes)
+        fields = ("geom_pos", "geom_size", "geom_rbound", "geom_rgba")
+        # only the per-house fields get a batch axis; every other field stays the shared template's
+        batched = jax.vmap(lambda s: {f: getattr(self.house_model(s), f) for f in fields})(scenes)
+        model = self.model.replace(**batched)
         in_axes = jax.tree_util.tree_map(lambda _: None, self.model)
-        in_axes = in_axes.tree_replace({"geom_pos": 0, "geom_size": 0, "geom_rbound": 0, "geom_rgba": 0})
+        in_axes = in_axes.tree_replace({f: 0 for f in fields})
         return model, in_axes
 
     # -- agent state ----------------------------------------------------------------------
