@@ -8,6 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.cli import main
 from mindjax.scenes import generate_house
 from mindjax.sim import CameraConfig, EnvConfig, Episode, EQAEnv
@@ -35,7 +36,7 @@ def expert_runs():
         b = far[rng.integers(len(far))] if len(far) else c[rng.integers(len(c))]
         starts.append([a[0], a[1], rng.uniform(-np.pi, np.pi)])
         targets.append(b)
-    scenes = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[h.to_arrays(160) for h in houses])
+    scenes = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[h.to_arrays(DEFAULT_MAX_BOXES) for h in houses])
     eps = Episode(jnp.asarray(starts, jnp.float32), jnp.asarray(targets, jnp.float32))
 
     @jax.jit

@@ -11,6 +11,7 @@ import flax.struct
 import jax
 
 PARK_Z = -1000.0  # z of the centre of an unused (padding) box
+DEFAULT_MAX_BOXES = 128  # box budget of the simulator template; generated houses hold 20-120 boxes
 
 
 @flax.struct.dataclass

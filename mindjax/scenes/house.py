@@ -319,6 +319,10 @@ class _Builder:
 
     # -- furniture --------------------------------------------------------------------
 
+    def _uniform(self, lo, hi):
+        """A uniform draw in [lo, hi], or nan when the interval is empty (the object does not fit)."""
+        return float(self.rng.uniform(lo, hi)) if hi >= lo else float("nan")
+
     def _kinds_for(self, room_type, placement):
         cands = [k for k in OBJECT_KINDS if k.placement == placement]
         prior = [k for k in cands if room_type in k.rooms]
@@ -437,21 +441,21 @@ class _Builder:
                 rot = side
                 ex, ey = (hx, hy) if rot % 2 == 0 else (hy, hx)
                 if side == 0:
-                    x, y = self.rng.uniform(ix0 + ex, ix1 - ex), iy1 - ey - 0.02
+                    x, y = self._uniform(ix0 + ex, ix1 - ex), iy1 - ey - 0.02
                 elif side == 1:
-                    x, y = ix0 + ex + 0.02, self.rng.uniform(iy0 + ey, iy1 - ey)
+                    x, y = ix0 + ex + 0.02, self._uniform(iy0 + ey, iy1 - ey)
                 elif side == 2:
-                    x, y = self.rng.uniform(ix0 + ex, ix1 - ex), iy0 + ey + 0.02
+                    x, y = self._uniform(ix0 + ex, ix1 - ex), iy0 + ey + 0.02
                 else:
-                    x, y = ix1 - ex - 0.02, self.rng.uniform(iy0 + ey, iy1 - ey)
+                    x, y = ix1 - ex - 0.02, self._uniform(iy0 + ey, iy1 - ey)
             else:
                 rot = int(self.rng.integers(4))
                 ex, ey = (hx, hy) if rot % 2 == 0 else (hy, hx)
                 m = 0.5
                 if ix1 - ix0 < 2 * (ex + m) or iy1 - iy0 < 2 * (ey + m):
                     continue
-                x = self.rng.uniform(ix0 + ex + m, ix1 - ex - m)
-                y = self.rng.uniform(iy0 + ey + m, iy1 - ey - m)
+                x = self._uniform(ix0 + ex + m, ix1 - ex - m)
+                y = self._uniform(iy0 + ey + m, iy1 - ey - m)
             if not (np.isfinite(x) and np.isfinite(y)):
                 continue
             x, y = round(float(x), 3), round(float(y), 3)
@@ -482,7 +486,7 @@ class _Builder:
                 o = below[int(self.rng.integers(len(below)))]
                 along = (o.aabb[0] + o.aabb[3]) / 2 if side % 2 == 0 else (o.aabb[1] + o.aabb[4]) / 2
             else:
-                along = self.rng.uniform(ix0 + ex, ix1 - ex) if side % 2 == 0 else self.rng.uniform(iy0 + ey, iy1 - ey)
+                along = self._uniform(ix0 + ex, ix1 - ex) if side % 2 == 0 else self._uniform(iy0 + ey, iy1 - ey)
             if not np.isfinite(along):
                 continue
             along = round(float(along), 3)
@@ -512,8 +516,10 @@ class _Builder:
         ex, ey = (hx, hy) if rot % 2 == 0 else (hy, hx)
         if sx1 - sx0 < 2 * ex + 0.1 or sy1 - sy0 < 2 * ey + 0.1:
             return None
-        x = round(float(self.rng.uniform(sx0 + ex + 0.05, sx1 - ex - 0.05)), 3)
-        y = round(float(self.rng.uniform(sy0 + ey + 0.05, sy1 - ey - 0.05)), 3)
+        x = round(self._uniform(sx0 + ex + 0.05, sx1 - ex - 0.05), 3)
+        y = round(self._uniform(sy0 + ey + 0.05, sy1 - ey - 0.05), 3)
+        if not (np.isfinite(x) and np.isfinite(y)):
+            return None
         parts = self._parts_world(kind, x, y, top, rot)
         if max(p[1][2] for p in parts) > self.cfg.wall_height - 0.05:
             return None

@@ -11,8 +11,8 @@ column shares one horizontal direction. Rendering runs in two phases:
    ceiling planes, decides the nearest hit.
 
 This is exact whenever no column has more than K boxes entered before its
-nearest hit (`CameraConfig.candidates`, 24 by default; houses hold about
-100 boxes). Stock MuJoCo (`mujoco.mj_multiRay` on `House.to_mjcf()`) is the
+nearest hit (`CameraConfig.candidates`, 16 by default; houses hold 20-120
+boxes). Stock MuJoCo (`mujoco.mj_multiRay` on `House.to_mjcf()`) is the
 reference it is tested against.
 
 Segmentation: index i of the box hit (geom "box_<i>"), or one of
@@ -54,7 +54,7 @@ class CameraConfig:
     height: int = 64
     fov: float = 60.0  # horizontal field of view, degrees
     eye_height: float = 1.2  # m above the floor
-    candidates: int = 24  # boxes kept per image column (see module docstring)
+    candidates: int = 16  # boxes kept per image column (see module docstring)
     fog: float = 0.04  # brightness falls as 1 / (1 + fog * depth)
 
     def __post_init__(self):
@@ -173,13 +173,13 @@ def render(scene: SceneArrays, pose, config: CameraConfig = CameraConfig()) -> F
     c_zlo, c_zhi = lo[:, 2][cand], hi[:, 2][cand]  # (W, K)
 
     # -- phase 2: per pixel, vertical slab over the candidates -----------------------
-    inv_tan = _safe_inv(tan_phi)[..., None]  # (H, W, 1)
+    # a level ray (odd heights have one) gets a tiny slope: its slab bounds are then +-1e12 m,
+    # which is exactly "inside the slab" or "never inside" for any box it could meet
+    inv_tan = _safe_inv(jnp.where(jnp.abs(tan_phi) < 1e-12, 1e-12, tan_phi))[..., None]  # (H, W, 1)
     za = (c_zlo[None] - ez) * inv_tan  # (H, W, K)
     zb = (c_zhi[None] - ez) * inv_tan
-    flat = (jnp.abs(tan_phi) < 1e-12)[..., None]
-    inside_z = ((c_zlo <= ez) & (ez <= c_zhi))[None]
-    tz0 = jnp.where(flat, jnp.where(inside_z, -_BIG, _BIG), jnp.minimum(za, zb))
-    tz1 = jnp.where(flat, jnp.where(inside_z, _BIG, -_BIG), jnp.maximum(za, zb))
+    tz0 = jnp.minimum(za, zb)
+    tz1 = jnp.maximum(za, zb)
     enter = jnp.maximum(c_t0[None], tz0)
     leave = jnp.minimum(c_t1[None], tz1)
     hit = c_valid[None] & (leave >= jnp.maximum(enter, 0.0))
@@ -192,7 +192,8 @@ def render(scene: SceneArrays, pose, config: CameraConfig = CameraConfig()) -> F
 
     # floor (z = 0) and ceiling (z = wall height) inside the house bounds
     t_floor = jnp.where(tan_phi < 0, -ez * inv_tan[..., 0], jnp.inf)
-    t_ceil = jnp.where(tan_phi > 0, (scene.wall_height - ez) * inv_tan[..., 0], jnp.inf)
+    # the ceiling plane only where the ray heads towards it (up from inside, down from above the house)
+    t_ceil = jnp.where(tan_phi * (scene.wall_height - ez) > 0, (scene.wall_height - ez) * inv_tan[..., 0], jnp.inf)
     t_plane = jnp.minimum(t_floor, t_ceil)
     px = ox + t_plane * hdir[None, :, 0]
     py = oy + t_plane * hdir[None, :, 1]

@@ -141,6 +141,10 @@ class EQAEnv:
         model = self.physics.house_model(state.scene)
         data = self.physics.act(model, state.data, action)
         dist = geodesic_distance(state.target, data.qpos[:2])
+        # the soft contact lets the body squeeze ~1 cm into its skin, so it can enter gaps that the
+        # grid (dilated by the full collision radius) calls blocked, where the distance is inf: hold the
+        # last finite distance there, so that r_p stays finite (and still sums to d_0 - d_T)
+        dist = jnp.where(jnp.isfinite(dist), dist, state.info["dist_to_target"])
         r_p = state.info["dist_to_target"] - dist
         steps = state.info["steps"] + 1
         terminated = action == STOP
@@ -154,8 +158,10 @@ class EQAEnv:
         check_action(action)
         new = self.transition(state, action)
         new = new.replace(obs=self.observe(new.scene, new.data.qpos[:3]))
-        # a finished episode stays as it was
-        return jax.tree_util.tree_map(lambda old, nw: jnp.where(state.done, old, nw), state, new)
+        # a finished episode stays as it was (scene and target never change within an episode)
+        keep = lambda old, nw: jnp.where(state.done, old, nw)  # noqa: E731
+        moving = ("data", "obs", "reward", "done", "metrics", "info")
+        return new.replace(**{f: jax.tree_util.tree_map(keep, getattr(state, f), getattr(new, f)) for f in moving})
 
 
 class AutoResetWrapper:

@@ -32,7 +32,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from mindjax.scenes.arrays import PARK_Z, SceneArrays
+from mindjax.scenes.arrays import DEFAULT_MAX_BOXES, PARK_Z, SceneArrays
 from mindjax.scenes.config import AGENT_RADIUS, AGENT_TOP, CONTACT_SKIN
 
 FORWARD, TURN_LEFT, TURN_RIGHT, STOP = 0, 1, 2, 3
@@ -42,7 +42,7 @@ ACTION_NAMES = ("forward", "turn_left", "turn_right", "stop")
 
 @dataclasses.dataclass(frozen=True)
 class PhysicsConfig:
-    max_boxes: int = 160  # box slots of the shared template (houses are padded to this)
+    max_boxes: int = DEFAULT_MAX_BOXES  # box slots of the shared template (houses are padded to this)
     forward_m: float = 0.25
     turn_deg: float = 9.0
     substeps: int = 5  # mjx.step calls per primitive action
