@@ -75,8 +75,7 @@ def default_houses(n: int):
 def episodes(houses, rng):
     starts, targets = [], []
     for h in houses:
-        free, origin = h.nav_grid()
-        xy = np.asarray(origin) + (np.argwhere(free) + 0.5) * h.config.cell_size
+        xy = h.free_points()
         s = xy[rng.integers(len(xy))]
         starts.append([s[0], s[1], rng.uniform(-np.pi, np.pi)])
         targets.append(xy[rng.integers(len(xy))])

@@ -74,11 +74,9 @@ def free_poses(houses, batch: int, seed: int = 0) -> np.ndarray:
     poses = []
     for k in range(batch):
         h = houses[k % len(houses)]
-        free, origin = h.nav_grid()
-        cells = np.argwhere(free)
-        i, j = cells[rng.integers(len(cells))]
-        poses.append([origin[0] + (i + 0.5) * h.config.cell_size, origin[1] + (j + 0.5) * h.config.cell_size,
-                      rng.uniform(-np.pi, np.pi)])
+        xy = h.free_points()
+        x, y = xy[rng.integers(len(xy))]
+        poses.append([x, y, rng.uniform(-np.pi, np.pi)])
     return np.asarray(poses, np.float32)
 
 

@@ -28,10 +28,7 @@ def _pick_episode(house, rng):
     """A start pose and a target next to an object in another room (or the farthest free cell)."""
     import numpy as np
 
-    free, origin = house.nav_grid()
-    cell = house.config.cell_size
-    cells = np.argwhere(free)
-    centers = origin + (cells + 0.5) * cell
+    centers = house.free_points()
     start = centers[rng.integers(len(centers))]
     start_room = house.room_at(*start)
     objs = [o for o in house.objects if o.room != start_room] or list(house.objects)

@@ -108,6 +108,11 @@ class House:
         )
         return free, origin
 
+    def free_points(self) -> np.ndarray:
+        """(N, 2) world coordinates of the centres of the free navigation-grid cells."""
+        free, origin = self.nav_grid()
+        return np.asarray(origin) + (np.argwhere(free) + 0.5) * self.config.cell_size
+
     # -- export -----------------------------------------------------------------------
 
     def to_mjcf(self) -> str:
