@@ -1,0 +1,139 @@
+"""Helpers shared by the model modules: config validation, key and input checks, batch flattening."""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def bad(config: Any, field: str, why: str):
+    """Raise the ValueError of a config field: `<Config>.<field>: <why> (got <value>)`."""
+    raise ValueError(f"{type(config).__name__}.{field}: {why} (got {getattr(config, field)!r})")
+
+
+def positive_int(config: Any, *fields: str) -> None:
+    for f in fields:
+        v = getattr(config, f)
+        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+            bad(config, f, "must be a positive integer")
+
+
+def positive_ints(config: Any, field: str, min_len: int = 1, exact_len: int | None = None) -> None:
+    v = getattr(config, field)
+    if not isinstance(v, tuple) or any(isinstance(c, bool) or not isinstance(c, int) or c <= 0 for c in v):
+        bad(config, field, "must be a tuple of positive integers")
+    if exact_len is not None and len(v) != exact_len:
+        bad(config, field, f"must hold exactly {exact_len} entries")
+    if len(v) < min_len:
+        bad(config, field, f"must hold at least {min_len} entries")
+
+
+def positive_float(config: Any, *fields: str) -> None:
+    for f in fields:
+        v = getattr(config, f)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
+            bad(config, f, "must be a positive number")
+
+
+def one_of(config: Any, field: str, choices: Sequence[str]) -> None:
+    if getattr(config, field) not in choices:
+        bad(config, field, f"must be one of {list(choices)}")
+
+
+def require_key(key, where: str):
+    """Typed PRNG keys only (`jax.random.key`); raw uint32 keys are refused with a message."""
+    if not (hasattr(key, "dtype") and jnp.issubdtype(key.dtype, jax.dtypes.prng_key)):
+        raise TypeError(f"{where}: expected a typed PRNG key from jax.random.key(seed) (got {type(key).__name__} "
+                        f"with dtype {getattr(key, 'dtype', None)})")
+    return key
+
+
+def is_concrete(x) -> bool:
+    """True when x is a concrete value (not traced under jit/vmap/grad/scan)."""
+    return not isinstance(x, jax.core.Tracer)
+
+
+def check_finite(where: str, **arrays) -> None:
+    """Outside jit, raise ValueError naming the first input that holds NaN or inf; inside jit a no-op."""
+    for name, x in arrays.items():
+        if x is None or not is_concrete(x):
+            continue
+        a = np.asarray(x)
+        if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):
+            bad_count = int(np.size(a) - np.count_nonzero(np.isfinite(a)))
+            raise ValueError(f"{where}: input {name!r} holds {bad_count} non-finite value(s) (NaN or inf) "
+                             f"of {a.size}; shape {a.shape}")
+
+
+def check_image(where: str, frames, size: int, config_name: str) -> None:
+    """Static shape check of a frame batch: (..., size, size, 3)."""
+    if frames.ndim < 3 or tuple(frames.shape[-3:]) != (size, size, 3):
+        raise ValueError(f"{where}: frames must have shape (..., {size}, {size}, 3) to match "
+                         f"{config_name}.image_size={size} (got shape {tuple(frames.shape)})")
+
+
+def check_last_dim(where: str, name: str, x, dim: int, field: str) -> None:
+    if x.ndim < 1 or x.shape[-1] != dim:
+        raise ValueError(f"{where}: {name} must have last dimension {dim} (= {field}) (got shape {tuple(x.shape)})")
+
+
+def flatten_images(frames):
+    """(..., H, W, C) -> ((N, H, W, C), leading shape)."""
+    lead = frames.shape[:-3]
+    return frames.reshape((-1,) + frames.shape[-3:]), lead
+
+
+def unflatten(x, lead):
+    return x.reshape(tuple(lead) + x.shape[1:])
+
+
+UPSAMPLE_MODES = ("subpixel", "transpose")
+
+
+def depth_to_space(x, r: int = 2):
+    """(N, H, W, r*r*C) -> (N, r*H, r*W, C)."""
+    n, h, w, c = x.shape
+    c //= r * r
+    return x.reshape(n, h, w, r, r, c).transpose(0, 1, 3, 2, 4, 5).reshape(n, h * r, w * r, c)
+
+
+class UpConv2x(nn.Module):
+    """A stride-2 transposed convolution (x2 upsampling).
+
+    "subpixel" (default): its sub-pixel form (Shi et al., 2016) — a 3x3 convolution to 4x the
+    channels, then depth-to-space. Each output phase of a kernel-4 stride-2 transposed convolution
+    reads a 2x2 input neighbourhood inside that 3x3 window, so this spans every such transposed
+    convolution; its backward pass is ~8x faster on XLA:CPU than `nn.ConvTranspose`'s.
+    "transpose": `nn.ConvTranspose(kernel, stride 2, SAME)`.
+    """
+
+    features: int
+    kernel: int = 4
+    mode: str = "subpixel"
+
+    @nn.compact
+    def __call__(self, x):
+        if self.mode == "transpose":
+            return nn.ConvTranspose(self.features, (self.kernel, self.kernel), strides=(2, 2), padding="SAME",
+                                    kernel_init=conv_kernel_init, name="deconv")(x)
+        return depth_to_space(nn.Conv(4 * self.features, (3, 3), padding="SAME", kernel_init=conv_kernel_init, name="conv")(x), 2)
+
+
+def conv_kernel_init(key, shape, dtype=jnp.float32):
+    """Flax's default conv kernel init (lecun_normal, fan_in = prod(shape[:-1])) drawn as a 2-D
+    array and reshaped: the same distribution, but XLA:CPU compiles a rank-4 random draw ~6x
+    slower than a rank-2 one, which made `init` of the conv models take seconds per layer."""
+    flat = (int(np.prod(shape[:-1])), int(shape[-1]))
+    return nn.initializers.lecun_normal()(key, flat, dtype).reshape(shape)
+
+
+@functools.partial(jax.jit, static_argnums=0)
+def jit_init(model, key):
+    """`model._init_params(key)` compiled once per (hashable, frozen) model: one XLA program for the
+    whole initialisation instead of one dispatch per random draw."""
+    return model._init_params(key)

@@ -1,0 +1,233 @@
+"""The PACMAN navigator (EmbodiedQA), optionally planning in MIND (paper, Sec. 4).
+
+Planner: a recurrent cell (`rnn="lstm"`, the paper; `"gru"`, the EmbodiedQA
+code) over [image feature, question encoding, embedding of the previous planner
+action, and — when `use_mind` — the imagery model's hidden state h_t], through
+a ReLU input layer. Heads: logits over the 4 actions {0 forward, 1 turn left,
+2 turn right, 3 stop} and a value estimate for the critic.
+
+Controller: an MLP over [planner hidden state, image feature, embedding of the
+planner's action] giving two logits, {0 return control, 1 continue (carry the
+action out once more)}.
+
+Hierarchical bookkeeping (`policy_step`, one primitive action per call, so a
+rollout is a single `lax.scan`): at a *planner step* the planner picks an action
+and it is carried out once; at each later step the controller decides whether to
+carry it out again (continue) or give control back, in which case the planner
+picks a new action from the current frame in the same call. One planner action
+is carried out at most `max_repeats` (5) times in a row: after the 5th, control
+returns to the planner whatever the controller says. The first call of an
+episode, and any call after a stop, is a planner step. One forward is 0.25 m and
+one turn 9 degrees (mindjax.sim.physics).
+
+PACMAN is `NavigatorConfig(use_mind=False)` (see mindjax.models.baselines).
+
+Outside jit, `planner_step`, `controller_step` and `policy_step` raise
+ValueError when an input holds NaN or inf; under jit they do no check.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from mindjax.models import _common as C
+
+NUM_ACTIONS = 4
+STOP = 3
+
+
+@dataclasses.dataclass(frozen=True)
+class NavigatorConfig:
+    image_dim: int = 128  # PerceptionConfig.feature_dim
+    question_dim: int = 128  # QuestionConfig.hidden
+    mind_dim: int = 512  # ImageryConfig.hidden
+    use_mind: bool = True  # False: the PACMAN baseline
+    rnn: str = "lstm"  # "lstm" (paper) | "gru" (EmbodiedQA code)
+    hidden: int = 256  # planner state size
+    input_dim: int = 256  # planner input layer width
+    action_embed_dim: int = 32
+    controller_hidden: int = 256
+    num_actions: int = NUM_ACTIONS
+    max_repeats: int = 5  # a planner action is carried out at most this many times in a row
+
+    def __post_init__(self):
+        C.positive_int(self, "image_dim", "question_dim", "mind_dim", "hidden", "input_dim", "action_embed_dim",
+                       "controller_hidden", "num_actions", "max_repeats")
+        if not isinstance(self.use_mind, bool):
+            C.bad(self, "use_mind", "must be a bool")
+        C.one_of(self, "rnn", ("lstm", "gru"))
+        if self.num_actions != NUM_ACTIONS:
+            C.bad(self, "num_actions", f"must be {NUM_ACTIONS} (forward, turn left, turn right, stop)")
+
+    @property
+    def start_action(self) -> int:
+        """Id of the 'no previous action' embedding fed at an episode's first planner step."""
+        return self.num_actions
+
+
+class _NavigatorModule(nn.Module):
+    config: NavigatorConfig
+
+    def setup(self):
+        c = self.config
+        self.action_embed = nn.Embed(c.num_actions + 1, c.action_embed_dim, name="action_embed")
+        self.planner_in = nn.Dense(c.input_dim, name="planner_in")
+        self.cell = (nn.OptimizedLSTMCell(c.hidden, name="planner_lstm") if c.rnn == "lstm"
+                     else nn.GRUCell(c.hidden, name="planner_gru"))
+        self.policy = nn.Dense(c.num_actions, name="policy")
+        self.value = nn.Dense(1, name="value")
+        self.ctrl_hidden = nn.Dense(c.controller_hidden, name="controller_hidden")
+        self.ctrl_out = nn.Dense(2, name="controller_out")
+
+    def planner(self, carry, image, question, prev_action, mind):
+        parts = [image, question, self.action_embed(prev_action)]
+        if self.config.use_mind:
+            parts.append(mind)
+        x = nn.relu(self.planner_in(jnp.concatenate(parts, axis=-1)))
+        carry, h = self.cell(carry, x)
+        return carry, self.policy(h), self.value(h)[..., 0]
+
+    def controller(self, h, image, action):
+        x = jnp.concatenate([h, image, self.action_embed(action)], axis=-1)
+        return self.ctrl_out(nn.relu(self.ctrl_hidden(x)))
+
+    def __call__(self, carry, image, question, prev_action, mind):
+        carry, logits, value = self.planner(carry, image, question, prev_action, mind)
+        h = carry[1] if self.config.rnn == "lstm" else carry
+        return self.controller(h, image, jnp.argmax(logits, -1)), value
+
+
+@flax.struct.dataclass
+class PolicyCarry:
+    planner: object  # the planner cell's carry: (c, h) for lstm, h for gru
+    action: jax.Array  # int32 (...,): the planner action being carried out
+    repeats: jax.Array  # int32 (...,): times it has been carried out since the planner chose it
+    started: jax.Array  # bool (...,): False before an episode's first step
+
+
+@flax.struct.dataclass
+class PolicyOutput:
+    action: jax.Array  # int32 (...,): the primitive action to carry out now
+    planned: jax.Array  # bool: the planner chose it in this call
+    forced: jax.Array  # bool: control returned without asking the controller (first step, stop, max_repeats)
+    planner_logits: jax.Array  # (..., 4), the planner's logits (computed every call, used when planned)
+    value: jax.Array  # (...,): the critic's value of the planner state this call's planner update gives (use where planned)
+    planner_log_prob: jax.Array  # (...,): log pi(action) when planned, else 0
+    controller_logits: jax.Array  # (..., 2): {return, continue}
+    controller_continue: jax.Array  # bool: the controller's (unforced) decision
+    controller_log_prob: jax.Array  # (...,): log p(decision) when the controller was asked, else 0
+
+
+def _where_tree(cond, a, b):
+    def pick(x, y):
+        c = jnp.reshape(cond, cond.shape + (1,) * (x.ndim - cond.ndim))
+        return jnp.where(c, x, y)
+
+    return jax.tree.map(pick, a, b)
+
+
+@dataclasses.dataclass(frozen=True)
+class Navigator:
+    """Planner + controller as pure functions over an explicit parameter pytree."""
+
+    config: NavigatorConfig = NavigatorConfig()
+
+    @property
+    def module(self) -> _NavigatorModule:
+        return _NavigatorModule(self.config)
+
+    def initial_planner_carry(self, batch_shape: tuple[int, ...] = ()):
+        z = jnp.zeros(tuple(batch_shape) + (self.config.hidden,), jnp.float32)
+        return (z, z) if self.config.rnn == "lstm" else z
+
+    def initial_carry(self, batch_shape: tuple[int, ...] = ()) -> PolicyCarry:
+        b = tuple(batch_shape)
+        return PolicyCarry(planner=self.initial_planner_carry(b), action=jnp.full(b, STOP, jnp.int32),
+                           repeats=jnp.zeros(b, jnp.int32), started=jnp.zeros(b, bool))
+
+    def planner_hidden(self, planner_carry):
+        return planner_carry[1] if self.config.rnn == "lstm" else planner_carry
+
+    def init(self, key):
+        """A fresh parameter pytree (jitted; typed key)."""
+        C.require_key(key, "Navigator.init")
+        return C.jit_init(self, key)
+
+    def _init_params(self, key):
+        c = self.config
+        return self.module.init(key, self.initial_planner_carry((1,)), jnp.zeros((1, c.image_dim)),
+                                jnp.zeros((1, c.question_dim)), jnp.zeros((1,), jnp.int32),
+                                jnp.zeros((1, c.mind_dim)))["params"]
+
+    def _check(self, where, image, question, mind):
+        c = self.config
+        C.check_last_dim(where, "image", image, c.image_dim, "NavigatorConfig.image_dim")
+        if question is not None:
+            C.check_last_dim(where, "question", question, c.question_dim, "NavigatorConfig.question_dim")
+        if c.use_mind:
+            if mind is None:
+                raise ValueError(f"{where}: NavigatorConfig.use_mind=True needs the imagery model's hidden state `mind`")
+            C.check_last_dim(where, "mind", mind, c.mind_dim, "NavigatorConfig.mind_dim")
+        C.check_finite(where, image=image, question=question, mind=mind if c.use_mind else None)
+
+    def planner_step(self, params, carry, image, question, prev_action, mind=None):
+        """(carry, logits (..., 4), value (...,)) from the image feature (..., image_dim), the question
+        encoding (..., question_dim), the previous planner action ids (...,) (`config.start_action` at
+        an episode's start) and, in MIND mode, the imagery hidden state (..., mind_dim)."""
+        self._check("Navigator.planner_step", image, question, mind)
+        c = self.config
+        if not c.use_mind:
+            mind = None
+        return self.module.apply({"params": params}, carry, jnp.asarray(image, jnp.float32),
+                                 jnp.asarray(question, jnp.float32), jnp.asarray(prev_action, jnp.int32),
+                                 None if mind is None else jnp.asarray(mind, jnp.float32),
+                                 method=_NavigatorModule.planner)
+
+    def controller_step(self, params, planner_h, image, action):
+        """Controller logits (..., 2) over {0 return control, 1 continue}."""
+        where = "Navigator.controller_step"
+        C.check_last_dim(where, "planner_h", planner_h, self.config.hidden, "NavigatorConfig.hidden")
+        C.check_last_dim(where, "image", image, self.config.image_dim, "NavigatorConfig.image_dim")
+        C.check_finite(where, planner_h=planner_h, image=image)
+        return self.module.apply({"params": params}, jnp.asarray(planner_h, jnp.float32), jnp.asarray(image, jnp.float32),
+                                 jnp.asarray(action, jnp.int32), method=_NavigatorModule.controller)
+
+    def policy_step(self, params, key, carry: PolicyCarry, image, question, mind=None, greedy: bool = False):
+        """One primitive action: (carry, PolicyOutput). Samples from the planner and controller with
+        `key` (typed), or takes their argmax when `greedy` (static). See the module docstring."""
+        self._check("Navigator.policy_step", image, question, mind)
+        C.require_key(key, "Navigator.policy_step")
+        c = self.config
+        k_ctrl, k_plan = jax.random.split(key)
+
+        ctrl_logits = self.controller_step(params, self.planner_hidden(carry.planner), image, carry.action)
+        cont = (jnp.argmax(ctrl_logits, -1) if greedy else jax.random.categorical(k_ctrl, ctrl_logits)) == 1
+        forced = (~carry.started) | (carry.action == STOP) | (carry.repeats >= c.max_repeats)
+        keep = cont & ~forced
+
+        prev = jnp.where(carry.started, carry.action, c.start_action)
+        new_planner, logits, value = self.planner_step(params, carry.planner, image, question, prev, mind)
+        chosen = jnp.argmax(logits, -1) if greedy else jax.random.categorical(k_plan, logits)
+        plan = ~keep
+        action = jnp.where(plan, chosen, carry.action).astype(jnp.int32)
+
+        logp = jax.nn.log_softmax(logits, -1)
+        ctrl_logp = jax.nn.log_softmax(ctrl_logits, -1)
+        planner_lp = jnp.where(plan, jnp.take_along_axis(logp, action[..., None], -1)[..., 0], 0.0)
+        ctrl_lp = jnp.where(forced, 0.0, jnp.take_along_axis(ctrl_logp, cont.astype(jnp.int32)[..., None], -1)[..., 0])
+
+        new_carry = PolicyCarry(
+            planner=_where_tree(plan, new_planner, carry.planner),
+            action=action,
+            repeats=jnp.where(plan, 1, carry.repeats + 1).astype(jnp.int32),
+            started=jnp.ones_like(carry.started),
+        )
+        out = PolicyOutput(action=action, planned=plan, forced=forced, planner_logits=logits, value=value,
+                           planner_log_prob=planner_lp, controller_logits=ctrl_logits, controller_continue=cont,
+                           controller_log_prob=ctrl_lp)
+        return new_carry, out

@@ -1,0 +1,191 @@
+"""The image encoder of the navigator and QA model: a CNN pretrained multi-task (EmbodiedQA).
+
+Encoder: 4 stride-2 convolutions (kernel 4, ReLU) to a (S/16, S/16, C) map; the
+feature is a linear layer + ReLU of the flattened map (`feature_dim`, 128).
+Three decoders read the map during pretraining — RGB reconstruction, depth and
+the semantic class of every pixel — each a stack of 4 stride-2 transposed
+convolutions (sub-pixel form by default, `upsample="transpose"` for
+`nn.ConvTranspose`; see mindjax.models.vae). The camera gives depth and segmentation for free
+(`mindjax.sim.camera.Frame`). After pretraining the encoder is frozen: the
+navigator and the QA model take *features* as inputs, so the perception
+parameters are not in their pytrees.
+
+Semantic classes (`SEMANTIC_CLASSES`, per pixel):
+
+    0 void          the ray leaves the house (segmentation SEG_VOID = -3), or a padding box
+    1 floor         SEG_FLOOR = -1
+    2 ceiling       SEG_CEILING = -2
+    3 wall          wall boxes, door frames and lintels (box_object == -1)
+    4 furniture     parts of objects that stand on the floor (catalogue placement "floor")
+    5 small_object  parts of objects put on a surface (placement "on")
+    6 wall_object   parts of objects hung on a wall (placement "wall")
+
+`box_classes(house, max_boxes)` gives each box's class (NumPy, once per house);
+`semantic_labels(segmentation, box_class)` maps a Frame's segmentation to
+classes inside jit.
+
+Loss (batch means): rgb = per-pixel squared error summed over channels and
+averaged over pixels; depth = squared error of depth / depth_scale averaged
+over pixels; semantic = per-pixel cross-entropy; total = weighted sum.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mindjax.models import _common as C
+
+SEMANTIC_CLASSES = ("void", "floor", "ceiling", "wall", "furniture", "small_object", "wall_object")
+CLASS_VOID, CLASS_FLOOR, CLASS_CEILING, CLASS_WALL, CLASS_FURNITURE, CLASS_SMALL_OBJECT, CLASS_WALL_OBJECT = range(7)
+NUM_SEMANTIC_CLASSES = len(SEMANTIC_CLASSES)
+_PLACEMENT_CLASS = {"floor": CLASS_FURNITURE, "on": CLASS_SMALL_OBJECT, "wall": CLASS_WALL_OBJECT}
+
+
+def box_classes(house, max_boxes: int) -> np.ndarray:
+    """(max_boxes,) int32 semantic class of each box of `house` (padding boxes: void)."""
+    from mindjax.scenes.catalogue import KIND_INDEX, OBJECT_KINDS
+
+    n = len(house.box_object)
+    if n > max_boxes:
+        raise ValueError(f"box_classes: the house has {n} boxes, more than max_boxes={max_boxes}")
+    out = np.full(max_boxes, CLASS_VOID, np.int32)
+    obj_class = [_PLACEMENT_CLASS[OBJECT_KINDS[KIND_INDEX[o.kind]].placement] for o in house.objects]
+    for i, o in enumerate(np.asarray(house.box_object)):
+        out[i] = CLASS_WALL if o < 0 else obj_class[o]
+    return out
+
+
+def semantic_labels(segmentation, box_class):
+    """Camera segmentation (..., H, W) int32 (box index, or -1 floor, -2 ceiling, -3 void) and
+    box_class (B,) -> semantic class ids (..., H, W) int32 (see SEMANTIC_CLASSES)."""
+    seg = jnp.asarray(segmentation, jnp.int32)
+    box_class = jnp.asarray(box_class, jnp.int32)
+    from_box = box_class[jnp.clip(seg, 0, box_class.shape[-1] - 1)]
+    neg = jnp.where(seg == -1, CLASS_FLOOR, jnp.where(seg == -2, CLASS_CEILING, CLASS_VOID))
+    return jnp.where(seg >= 0, from_box, neg).astype(jnp.int32)
+
+
+@dataclasses.dataclass(frozen=True)
+class PerceptionConfig:
+    image_size: int = 64  # a multiple of 16; 224 works
+    channels: tuple[int, ...] = (32, 64, 128, 128)  # the 4 encoder convolutions
+    kernel: int = 4
+    upsample: str = "subpixel"  # decoders' stride-2 transposed convolutions (see mindjax.models.vae)
+    feature_dim: int = 128  # the image feature the navigator and QA model read
+    num_classes: int = NUM_SEMANTIC_CLASSES
+    depth_scale: float = 10.0  # m; depth targets are depth / depth_scale
+    rgb_weight: float = 1.0
+    depth_weight: float = 1.0
+    semantic_weight: float = 1.0
+
+    def __post_init__(self):
+        C.positive_int(self, "image_size", "kernel", "feature_dim", "num_classes")
+        C.positive_ints(self, "channels", exact_len=4)
+        if self.image_size % 16:
+            C.bad(self, "image_size", "must be a multiple of 16 (4 stride-2 convolutions)")
+        C.positive_float(self, "depth_scale")
+        C.one_of(self, "upsample", C.UPSAMPLE_MODES)
+        for f in ("rgb_weight", "depth_weight", "semantic_weight"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
+                C.bad(self, f, "must be a number >= 0")
+
+
+class _Decoder(nn.Module):
+    channels: tuple[int, ...]  # 4 output channel counts, the last is the head's
+    kernel: int
+    upsample: str
+
+    @nn.compact
+    def __call__(self, x):
+        for i, ch in enumerate(self.channels):
+            x = C.UpConv2x(ch, self.kernel, self.upsample, name=f"up{i}")(x)
+            if i < len(self.channels) - 1:
+                x = nn.relu(x)
+        return x
+
+
+class _PerceptionModule(nn.Module):
+    config: PerceptionConfig
+
+    def setup(self):
+        c = self.config
+        k = (c.kernel, c.kernel)
+        self.enc = [nn.Conv(ch, k, strides=(2, 2), padding="SAME", kernel_init=C.conv_kernel_init, name=f"enc_conv{i}") for i, ch in enumerate(c.channels)]
+        self.feat = nn.Dense(c.feature_dim, name="feature")
+        up = tuple(reversed(c.channels[:-1]))
+        self.rgb_dec = _Decoder(up + (3,), c.kernel, c.upsample, name="rgb")
+        self.depth_dec = _Decoder(up + (1,), c.kernel, c.upsample, name="depth")
+        self.sem_dec = _Decoder(up + (c.num_classes,), c.kernel, c.upsample, name="semantic")
+
+    def encode_map(self, frames):
+        x = frames
+        for conv in self.enc:
+            x = nn.relu(conv(x))
+        return x
+
+    def features(self, frames):
+        x, lead = C.flatten_images(frames)
+        x = self.encode_map(x)
+        return C.unflatten(nn.relu(self.feat(x.reshape((x.shape[0], -1)))), lead)
+
+    def predict(self, frames):
+        x, lead = C.flatten_images(frames)
+        z = self.encode_map(x)
+        f = nn.relu(self.feat(z.reshape((z.shape[0], -1))))
+        return {
+            "features": C.unflatten(f, lead),
+            "rgb": C.unflatten(nn.sigmoid(self.rgb_dec(z)), lead),
+            "depth": C.unflatten(self.depth_dec(z)[..., 0], lead),  # in units of depth_scale
+            "semantic_logits": C.unflatten(self.sem_dec(z), lead),
+        }
+
+    def __call__(self, frames):
+        return self.predict(frames)
+
+
+@dataclasses.dataclass(frozen=True)
+class PerceptionCNN:
+    config: PerceptionConfig = PerceptionConfig()
+
+    @property
+    def module(self) -> _PerceptionModule:
+        return _PerceptionModule(self.config)
+
+    def init(self, key):
+        """A fresh parameter pytree (jitted; typed key)."""
+        C.require_key(key, "PerceptionCNN.init")
+        return C.jit_init(self, key)
+
+    def _init_params(self, key):
+        s = self.config.image_size
+        return self.module.init(key, jnp.zeros((1, s, s, 3), jnp.float32))["params"]
+
+    def features(self, params, frames):
+        """frames (..., S, S, 3) in [0, 1] -> image features (..., feature_dim) float32."""
+        C.check_image("PerceptionCNN.features", frames, self.config.image_size, "PerceptionConfig")
+        return self.module.apply({"params": params}, jnp.asarray(frames, jnp.float32), method=_PerceptionModule.features)
+
+    def predict(self, params, frames):
+        """{"features", "rgb" (..., S, S, 3), "depth" (..., S, S) metres, "semantic_logits" (..., S, S, K)}."""
+        C.check_image("PerceptionCNN.predict", frames, self.config.image_size, "PerceptionConfig")
+        out = self.module.apply({"params": params}, jnp.asarray(frames, jnp.float32), method=_PerceptionModule.predict)
+        return {**out, "depth": out["depth"] * self.config.depth_scale}
+
+    def loss(self, params, frames, depth, labels):
+        """(total, {"rgb", "depth", "semantic"}) for frames (..., S, S, 3), depth (..., S, S) metres and
+        semantic class ids (..., S, S) (`semantic_labels`)."""
+        c = self.config
+        C.check_image("PerceptionCNN.loss", frames, c.image_size, "PerceptionConfig")
+        out = self.module.apply({"params": params}, jnp.asarray(frames, jnp.float32), method=_PerceptionModule.predict)
+        rgb = jnp.mean(jnp.sum((out["rgb"] - frames) ** 2, axis=-1))
+        dep = jnp.mean((out["depth"] - jnp.asarray(depth, jnp.float32) / c.depth_scale) ** 2)
+        logp = jax.nn.log_softmax(out["semantic_logits"], axis=-1)
+        sem = -jnp.mean(jnp.take_along_axis(logp, jnp.asarray(labels, jnp.int32)[..., None], axis=-1))
+        total = c.rgb_weight * rgb + c.depth_weight * dep + c.semantic_weight * sem
+        return total, {"rgb": rgb, "depth": dep, "semantic": sem}

@@ -1,0 +1,127 @@
+"""The question-answering model (EmbodiedQA's attention VQA; the paper's Sec. 4.3).
+
+It reads the image features of the last `num_frames` (5) frames, oldest first,
+with a mask (False: no frame yet), and the question tokens. The frames and the
+question are projected to `hidden`; each frame's weight is the softmax, over
+the valid frames, of its scaled dot product with the question (image-question
+similarity); the weighted sum of frame projections and the question projection
+are concatenated and passed through an MLP to logits over the answers.
+
+The planned reward compares P(o* | I^-4..I^0) with P(o* | I^-3..I^0, M_t): the
+mental image M_t (decoded by the VAE, encoded by the frozen perception CNN)
+takes the place of the oldest frame — `with_mental_image(frame_feats, mask,
+mental_feat)` builds that input (the frames shift one slot older and M_t takes
+the newest slot; the attention has no position term, so only the set matters).
+
+`use_vision=False` with a bag-of-words question encoder is the blindfold
+baseline (mindjax.models.baselines).
+
+    qa = QAModel(QAConfig(question=QuestionConfig(vocab_size=V), num_answers=A))
+    params = qa.init(key)
+    logits = qa.answer(params, frame_feats, mask, question)   # (..., 5, F), (..., 5), (..., L) -> (..., A)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+from mindjax.models import _common as C
+from mindjax.models.question import QuestionConfig, QuestionModule
+
+
+@dataclasses.dataclass(frozen=True)
+class QAConfig:
+    question: QuestionConfig = QuestionConfig()
+    image_dim: int = 128  # PerceptionConfig.feature_dim
+    num_frames: int = 5
+    hidden: int = 128
+    num_answers: int = 172  # the paper's answer count; set from the dataset's answer vocabulary
+    use_vision: bool = True  # False: question only (the blindfold baseline)
+
+    def __post_init__(self):
+        if not isinstance(self.question, QuestionConfig):
+            C.bad(self, "question", "must be a QuestionConfig")
+        C.positive_int(self, "image_dim", "num_frames", "hidden", "num_answers")
+        if not isinstance(self.use_vision, bool):
+            C.bad(self, "use_vision", "must be a bool")
+
+
+class _QAModule(nn.Module):
+    config: QAConfig
+
+    @nn.compact
+    def __call__(self, frame_feats, mask, tokens, token_mask):
+        c = self.config
+        q = nn.relu(nn.Dense(c.hidden, name="question_proj")(QuestionModule(c.question, name="question")(tokens, token_mask)))
+        if c.use_vision:
+            v = nn.relu(nn.Dense(c.hidden, name="image_proj")(frame_feats))  # (..., N, hidden)
+            sim = jnp.sum(v * q[..., None, :], axis=-1) / jnp.sqrt(float(c.hidden))
+            sim = jnp.where(mask, sim, -1e9)
+            att = jax.nn.softmax(sim, axis=-1) * jnp.any(mask, axis=-1, keepdims=True)
+            ctx = jnp.sum(att[..., None] * v, axis=-2)
+            x = jnp.concatenate([ctx, q], axis=-1)
+        else:
+            att = None
+            x = q
+        x = nn.relu(nn.Dense(c.hidden, name="classifier_hidden")(x))
+        return nn.Dense(c.num_answers, name="classifier_out")(x), att
+
+
+def with_mental_image(frame_feats, mask, mental_feat):
+    """Drop the oldest frame (slot 0), shift the rest one slot older and put the mental image's
+    feature (..., F) in the newest slot: the QA input I^-3..I^0, M_t of the planned reward."""
+    feats = jnp.concatenate([frame_feats[..., 1:, :], mental_feat[..., None, :]], axis=-2)
+    m = jnp.concatenate([mask[..., 1:], jnp.ones(mask.shape[:-1] + (1,), bool)], axis=-1)
+    return feats, m
+
+
+@dataclasses.dataclass(frozen=True)
+class QAModel:
+    config: QAConfig = QAConfig()
+
+    @property
+    def module(self) -> _QAModule:
+        return _QAModule(self.config)
+
+    def init(self, key):
+        """A fresh parameter pytree (jitted; typed key)."""
+        C.require_key(key, "QAModel.init")
+        return C.jit_init(self, key)
+
+    def _init_params(self, key):
+        c = self.config
+        t = jnp.zeros((1, c.question.max_len), jnp.int32)
+        return self.module.init(key, jnp.zeros((1, c.num_frames, c.image_dim)), jnp.ones((1, c.num_frames), bool),
+                                t, t > 0)["params"]
+
+    def _inputs(self, frame_feats, mask, question, question_mask):
+        c = self.config
+        tokens = jnp.asarray(question, jnp.int32)
+        tmask = tokens != c.question.pad_id if question_mask is None else jnp.asarray(question_mask, bool)
+        if not c.use_vision:
+            return jnp.zeros(tokens.shape[:-1] + (c.num_frames, c.image_dim)), jnp.zeros(tokens.shape[:-1] + (c.num_frames,), bool), tokens, tmask
+        where = "QAModel.answer"
+        if frame_feats is None or frame_feats.ndim < 2 or tuple(frame_feats.shape[-2:]) != (c.num_frames, c.image_dim):
+            raise ValueError(f"{where}: frame_feats must have shape (..., {c.num_frames}, {c.image_dim}) "
+                             f"(QAConfig.num_frames, QAConfig.image_dim) (got {None if frame_feats is None else tuple(frame_feats.shape)})")
+        mask = jnp.ones(frame_feats.shape[:-1], bool) if mask is None else jnp.asarray(mask, bool)
+        if mask.shape != frame_feats.shape[:-1]:
+            raise ValueError(f"{where}: mask must have shape {tuple(frame_feats.shape[:-1])} (got {tuple(mask.shape)})")
+        return jnp.asarray(frame_feats, jnp.float32), mask, tokens, tmask
+
+    def answer(self, params, frame_feats, mask, question, question_mask=None):
+        """Answer logits (..., num_answers). frame_feats (..., num_frames, image_dim), oldest first;
+        mask (..., num_frames) bool (None: all valid); question (..., L) token ids, padding = pad_id.
+        With use_vision=False, frame_feats and mask are ignored (pass None)."""
+        logits, _ = self.module.apply({"params": params}, *self._inputs(frame_feats, mask, question, question_mask))
+        return logits
+
+    def attention(self, params, frame_feats, mask, question, question_mask=None):
+        """The attention weights (..., num_frames) over the frames (zeros where masked)."""
+        if not self.config.use_vision:
+            raise ValueError("QAModel.attention: QAConfig.use_vision=False has no attention")
+        return self.module.apply({"params": params}, *self._inputs(frame_feats, mask, question, question_mask))[1]
