@@ -4,6 +4,13 @@
         generate a house, walk the geodesic expert from a start to an object,
         and write pictures: a top-down map with the path, a strip and a GIF of
         the egocentric frames, and summary.json.
+
+    mindjax data generate --preset tiny --out DIR [--seed S] [--workers N] [--overwrite]
+        generate the EQA dataset (questions, expert paths, spawns) into DIR;
+        deterministic, parallel over houses, resumable (run it again after a kill).
+
+    mindjax data stats DIR [--json]
+        counts, answer entropy, blindfold accuracy, expert path lengths, drops.
 """
 
 from __future__ import annotations
@@ -102,6 +109,28 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_data_generate(args) -> int:
+    from mindjax.data import preset
+    from mindjax.data.generate import generate
+
+    cfg = preset(args.preset, **({"balance": False} if args.no_balance else {}))
+    t0 = time.time()
+    m = generate(args.out, cfg, seed=args.seed, workers=args.workers, overwrite=args.overwrite,
+                 progress=not args.quiet)
+    print(json.dumps({"out": args.out, "preset": args.preset, "seed": args.seed,
+                      "questions": m["counts"]["questions"], "houses": m["counts"]["houses"],
+                      "wall_s": round(time.time() - t0, 2)}))
+    return 0
+
+
+def cmd_data_stats(args) -> int:
+    from mindjax.data.stats import dataset_stats, format_stats
+
+    st = dataset_stats(args.dir)
+    print(json.dumps(st, sort_keys=True) if args.json else format_stats(st))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="mindjax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -112,6 +141,21 @@ def main(argv=None) -> int:
     p.add_argument("--resolution", type=int, default=96, help="frame side in pixels")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_demo)
+    data = sub.add_parser("data", help="the EQA dataset: generate, stats")
+    dsub = data.add_subparsers(dest="data_command", required=True)
+    g = dsub.add_parser("generate", help="generate (or resume) a dataset")
+    g.add_argument("--preset", default="tiny", choices=["tiny", "small", "paper"])
+    g.add_argument("--out", required=True, help="dataset folder (never overwritten without --overwrite)")
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--workers", type=int, default=1, help="processes, parallel over houses")
+    g.add_argument("--overwrite", action="store_true", help="replace an existing dataset in --out")
+    g.add_argument("--no-balance", action="store_true", help="turn answer balancing off")
+    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.set_defaults(func=cmd_data_generate)
+    st = dsub.add_parser("stats", help="statistics of a dataset (verifies every file first)")
+    st.add_argument("dir")
+    st.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    st.set_defaults(func=cmd_data_stats)
     args = parser.parse_args(argv)
     if getattr(args, "seed", 0) < 0:
         parser.error("--seed must be >= 0")
@@ -119,10 +163,13 @@ def main(argv=None) -> int:
         parser.error("--steps must be positive")
     if getattr(args, "resolution", 1) <= 0:
         parser.error("--resolution must be positive")
+    if getattr(args, "workers", 1) <= 0:
+        parser.error("--workers must be positive")
     enable_compilation_cache()
     try:
         return args.func(args)
     except (FileExistsError, ValueError) as e:
+        # DatasetError is a ValueError: its message names the damaged file
         print(f"mindjax {args.command}: error: {e}", file=sys.stderr)
         return 2
 

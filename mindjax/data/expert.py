@@ -1,0 +1,145 @@
+"""Target viewpoints and expert demonstrations, batched and jitted once per process.
+
+    demo = Demonstrator(EnvConfig(...), max_actions=...)
+    frac = demo.visibility(scene, poses, obj_a, obj_b)        # (C, 2) pixel fractions
+    path = demo.demonstrate(scene, starts, targets)           # expert actions and poses
+    ok   = demo.replay(scene, starts, actions, ...)           # replay in the env
+
+Viewpoints: free grid cells 0.4-2.5 m from the referent's footprint, headed
+at it (yaw rounded to the 9-degree turn grid). Each candidate is rendered with
+the env's camera; the fraction of pixels whose segmentation box belongs to an
+object is read from `SceneArrays.box_object`.
+
+Expert: the geodesic expert (`mindjax.sim.expert.expert_action`) walks to the
+viewpoint's position; once it would stop, it turns in place to the viewpoint's
+heading and then stops. Every action is carried out by the env's physics
+(`EQAEnv.transition`) inside `lax.scan`. Start and target headings lie on the
+9-degree grid, so the turn phase meets the target heading exactly.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mindjax.scenes.navigation import geodesic_distance
+from mindjax.sim.camera import render
+from mindjax.sim.env import EQAEnv, EnvConfig, make_episode
+from mindjax.sim.expert import expert_action
+from mindjax.sim.physics import STOP, TURN_LEFT, TURN_RIGHT
+
+SPAWN_T = (10, 30, 50)
+
+
+def _wrap(a):
+    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+class Demonstrator:
+    """Jitted, batched viewpoint checks, expert rollouts and replays (one compile per shape)."""
+
+    def __init__(self, env_config: EnvConfig, max_actions: int, render_batch: int = 256, episode_batch: int = 16):
+        self.env = EQAEnv(env_config)
+        self.max_actions = int(max_actions)
+        self.render_batch = int(render_batch)
+        self.episode_batch = int(episode_batch)
+        cam = env_config.camera
+        physics = env_config.physics
+        turn = float(np.deg2rad(physics.turn_deg))
+        env, L = self.env, self.max_actions
+
+        def fractions(scene, pose, a, b):
+            seg = render(scene, pose, cam).segmentation
+            obj = jnp.where(seg >= 0, scene.box_object[jnp.clip(seg, 0)], -1)
+            n = seg.size
+            return jnp.stack([jnp.sum(obj == a) / n, jnp.sum((obj == b) & (b >= 0)) / n])
+
+        self._fractions = jax.jit(jax.vmap(fractions, in_axes=(None, 0, 0, 0)))
+
+        def demonstrate(scene, start, target):
+            ep = make_episode(scene, start, target[:2])
+            st = env.reset(jax.random.key(0), scene, ep)
+
+            def body(carry, _):
+                st, arrived, done = carry
+                pose = st.pose
+                a = expert_action(scene, st.target, pose, physics)
+                arrived = arrived | (a == STOP)
+                diff = _wrap(target[2] - pose[2])
+                turn_a = jnp.where(jnp.abs(diff) <= turn / 2, STOP, jnp.where(diff > 0, TURN_LEFT, TURN_RIGHT))
+                a = jnp.where(arrived, turn_a, a).astype(jnp.int32)
+                nxt = env.transition(st, a)
+                nxt = jax.tree_util.tree_map(lambda o, nw: jnp.where(done, o, nw), st, nxt)
+                return (nxt, arrived, done | (a == STOP)), (pose, jnp.where(done, -1, a))
+
+            (final, _, done), (poses, actions) = jax.lax.scan(
+                body, (st, jnp.bool_(False), jnp.bool_(False)), None, length=L)
+            n = jnp.sum(actions >= 0)
+            poses = jnp.concatenate([poses, final.pose[None]])
+            # spawn T: the pose T actions before the stop action (index n - 1 of `poses`)
+            idx = n - 1 - jnp.asarray(SPAWN_T)
+            spawn = poses[jnp.clip(idx, 0)]
+            d0 = jax.vmap(lambda p: geodesic_distance(final.target, p[:2]))(spawn)
+            d_start = geodesic_distance(final.target, start[:2])
+            return actions, poses, n, done, spawn, idx >= 0, d0, d_start
+
+        self._demonstrate = jax.jit(jax.vmap(demonstrate, in_axes=(None, 0, 0)))
+
+        def replay(scene, start, target, actions):
+            ep = make_episode(scene, start, target[:2])
+            st = env.reset(jax.random.key(0), scene, ep)
+
+            def body(st, a):
+                nxt = env.transition(st, jnp.maximum(a, 0))
+                return jax.tree_util.tree_map(lambda o, nw: jnp.where(a < 0, o, nw), st, nxt), None
+
+            final, _ = jax.lax.scan(body, st, actions)
+            return final.pose
+
+        self._replay = jax.jit(jax.vmap(replay, in_axes=(None, 0, 0, 0)))
+
+    # -- batching helpers: pad every call to a fixed batch so each function compiles once --------
+
+    @staticmethod
+    def _chunks(n, size):
+        return [(i, min(i + size, n)) for i in range(0, n, size)]
+
+    @staticmethod
+    def _pad(x, size):
+        x = np.asarray(x)
+        if len(x) == size:
+            return x
+        return np.concatenate([x, np.repeat(x[-1:], size - len(x), axis=0)])
+
+    def visibility(self, scene, poses, obj_a, obj_b) -> np.ndarray:
+        """(C, 2) fraction of pixels showing object obj_a[i] and obj_b[i] (0 where obj_b < 0)."""
+        poses = np.asarray(poses, np.float32)
+        out = np.zeros((len(poses), 2), np.float32)
+        B = self.render_batch
+        for i, j in self._chunks(len(poses), B):
+            r = self._fractions(scene, self._pad(poses[i:j], B), self._pad(np.asarray(obj_a[i:j], np.int32), B),
+                                self._pad(np.asarray(obj_b[i:j], np.int32), B))
+            out[i:j] = np.asarray(r)[: j - i]
+        return out
+
+    def demonstrate(self, scene, starts, targets) -> dict:
+        starts, targets = np.asarray(starts, np.float32), np.asarray(targets, np.float32)
+        B = self.episode_batch
+        parts = []
+        for i, j in self._chunks(len(starts), B):
+            r = self._demonstrate(scene, self._pad(starts[i:j], B), self._pad(targets[i:j], B))
+            parts.append([np.asarray(x)[: j - i] for x in r])
+        keys = ("actions", "poses", "n_actions", "stopped", "spawn_pose", "spawn_valid", "spawn_d0", "d_start")
+        return {k: np.concatenate([p[n] for p in parts]) for n, k in enumerate(keys)}
+
+    def replay(self, scene, starts, targets, actions) -> np.ndarray:
+        """Final pose (N, 3) after replaying each padded action sequence (-1 = no action) from its start."""
+        starts, targets, actions = (np.asarray(starts, np.float32), np.asarray(targets, np.float32),
+                                    np.asarray(actions, np.int32))
+        B = self.episode_batch
+        out = np.zeros((len(starts), 3), np.float32)
+        for i, j in self._chunks(len(starts), B):
+            r = self._replay(scene, self._pad(starts[i:j], B), self._pad(targets[i:j], B), self._pad(actions[i:j], B))
+            out[i:j] = np.asarray(r)[: j - i]
+        return out

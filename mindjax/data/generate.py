@@ -1,0 +1,299 @@
+"""Dataset generation: per house, questions -> target viewpoints -> expert paths -> replay check,
+then splits by house, answer balancing and the blindfold report over the whole set.
+
+Each house is processed independently from (dataset seed, house index), so the
+work runs in parallel over houses and is resumable: finished houses are kept
+in `<out>/.partial/` and skipped when the command is run again; the final
+files are assembled from them only once every house is done, so an
+interrupted-and-resumed run writes the same bytes as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pickle
+import shutil
+from collections import Counter
+
+import numpy as np
+
+from mindjax.data.config import FORMAT_VERSION, DataConfig
+from mindjax.data.questions import QUESTION_TYPES, generate_questions
+from mindjax.data.vocab import ANSWER_VOCAB, MAX_QUESTION_TOKENS, encode
+from mindjax.scenes.arrays import DEFAULT_MAX_BOXES
+from mindjax.scenes.house import generate_house
+
+PARTIAL = ".partial"
+
+
+def house_seed(seed: int, index: int) -> int:
+    return int(seed) * 100_003 + int(index)
+
+
+def split_of_houses(cfg: DataConfig, seed: int) -> np.ndarray:
+    """Split name of every house index (a seeded shuffle cut by split_fractions; each split >= 1 house)."""
+    n = cfg.n_houses
+    order = np.random.default_rng([int(seed), 1]).permutation(n)
+    n_val = max(1, int(round(cfg.split_fractions[1] * n)))
+    n_test = max(1, int(round(cfg.split_fractions[2] * n)))
+    out = np.empty(n, object)
+    out[order[: n - n_val - n_test]] = "train"
+    out[order[n - n_val - n_test: n - n_test]] = "val"
+    out[order[n - n_test:]] = "test"
+    return out
+
+
+def sample_questions(house, cfg: DataConfig, rng: np.random.Generator):
+    """The unambiguous questions of a house, at most cfg.max_per_type of each type (seeded draw)."""
+    qs = generate_questions(house)
+    if cfg.max_per_type == 0:
+        return qs
+    keep = []
+    for t in QUESTION_TYPES:
+        idx = [i for i, q in enumerate(qs) if q.type == t]
+        if len(idx) > cfg.max_per_type:
+            idx = sorted(rng.choice(idx, cfg.max_per_type, replace=False).tolist())
+        keep += idx
+    return [qs[i] for i in sorted(keep)]
+
+
+def env_config(cfg: DataConfig):
+    from mindjax.sim.camera import CameraConfig
+    from mindjax.sim.env import EnvConfig
+
+    return EnvConfig(camera=CameraConfig(width=cfg.frame_size, height=cfg.frame_size), max_actions=cfg.max_actions)
+
+
+_DEMO = {}
+
+
+def demonstrator(cfg: DataConfig):
+    """One Demonstrator (jitted functions) per process and config."""
+    from mindjax.data.expert import Demonstrator
+
+    key = (cfg.frame_size, cfg.max_actions)
+    if key not in _DEMO:
+        _DEMO[key] = Demonstrator(env_config(cfg), cfg.max_actions)
+    return _DEMO[key]
+
+
+def _footprint_distance(xy, aabb):
+    dx = np.maximum(np.maximum(aabb[0] - xy[:, 0], xy[:, 0] - aabb[3]), 0)
+    dy = np.maximum(np.maximum(aabb[1] - xy[:, 1], xy[:, 1] - aabb[4]), 0)
+    return np.hypot(dx, dy)
+
+
+def process_house(cfg: DataConfig, seed: int, index: int) -> dict:
+    """Everything the dataset keeps about house `index`: its scene and its surviving questions."""
+    demo = demonstrator(cfg)
+    hs = house_seed(seed, index)
+    house = generate_house(hs, cfg.house_config)
+    rng = np.random.default_rng([int(seed), 2, int(index)])
+    qs = sample_questions(house, cfg, rng)
+    scene = house.to_arrays(DEFAULT_MAX_BOXES)
+    free, origin = house.nav_grid()
+    cell = house.config.cell_size
+    centers = (np.asarray(origin) + (np.argwhere(free) + 0.5) * cell).astype(np.float32)
+    turn = np.deg2rad(demo.env.config.physics.turn_deg)
+    counts = Counter(candidates=len(qs))
+
+    # -- target viewpoints, one per distinct (referent, subject) ---------------------------------
+    wanted = sorted({q.targets for q in qs})
+    cand_poses, cand_a, cand_b, owner = [], [], [], []
+    for w, tg in enumerate(wanted):
+        boxes = [house.objects[o].aabb for o in tg]
+        d = np.min([_footprint_distance(centers, b) for b in boxes], axis=0)
+        near = np.flatnonzero((d >= cfg.view_range[0]) & (d <= cfg.view_range[1]))
+        if len(near) > cfg.candidates:
+            near = np.sort(rng.choice(near, cfg.candidates, replace=False))
+        look = np.mean([[(b[0] + b[3]) / 2, (b[1] + b[4]) / 2] for b in boxes], axis=0)
+        for c in centers[near]:
+            yaw = np.arctan2(look[1] - c[1], look[0] - c[0])
+            yaw = np.round(yaw / turn) * turn
+            cand_poses.append([c[0], c[1], yaw])
+            cand_a.append(tg[0])
+            cand_b.append(tg[1] if len(tg) > 1 else -1)
+            owner.append(w)
+    view = {}
+    if cand_poses:
+        frac = demo.visibility(scene, np.asarray(cand_poses, np.float32), cand_a, cand_b)
+        need = np.where(np.asarray(cand_b) >= 0, frac.min(1), frac[:, 0])
+        owner = np.asarray(owner)
+        for w, tg in enumerate(wanted):
+            idx = np.flatnonzero(owner == w)
+            good = idx[need[idx] >= cfg.target_visible]
+            if len(good):
+                i = int(good[rng.integers(len(good))])
+            elif len(idx) and need[idx].max() >= cfg.min_visible:
+                i = int(idx[np.argmax(need[idx])])
+            else:
+                continue
+            view[tg] = (np.asarray(cand_poses[i], np.float32), frac[i])
+    kept = [q for q in qs if q.targets in view]
+    counts["no_viewpoint"] = len(qs) - len(kept)
+
+    # -- expert demonstrations from random starts, then replay ------------------------------------
+    out = {"index": index, "seed": hs, "fingerprint": house.fingerprint(), "n_boxes": house.n_boxes,
+           "rooms": [r.type for r in house.rooms], "n_objects": len(house.objects),
+           "scene": {f.name: np.asarray(getattr(scene, f.name)) for f in dataclasses.fields(scene)}}
+    if not kept:
+        out.update(questions=None, counts=dict(counts))
+        return out
+    n_turns = int(round(360.0 / demo.env.config.physics.turn_deg))
+    starts = np.stack([np.r_[centers[rng.integers(len(centers))], (rng.integers(n_turns) - n_turns // 2) * turn]
+                       for _ in kept]).astype(np.float32)
+    targets = np.stack([view[q.targets][0] for q in kept])
+    path = demo.demonstrate(scene, starts, targets)
+    final = demo.replay(scene, starts, targets, path["actions"])
+    a = np.asarray([q.targets[0] for q in kept])
+    b = np.asarray([q.targets[1] if len(q.targets) > 1 else -1 for q in kept])
+    fvis = demo.visibility(scene, final, a, b)
+    seen = (fvis[:, 0] >= cfg.min_visible) & ((b < 0) | (fvis[:, 1] >= cfg.min_visible))
+    near = np.linalg.norm(final[:, :2] - targets[:, :2], axis=1) <= cfg.success_radius
+    ok = path["stopped"] & seen & near
+    counts["expert_attempts"] = len(kept)
+    counts["expert_failed"] = int((~ok).sum())
+    sel = np.flatnonzero(ok)
+    keep_q = [kept[i] for i in sel]
+    L = cfg.max_actions
+    out["questions"] = {
+        "text": [q.text for q in keep_q],
+        "answer_text": [q.answer for q in keep_q],
+        "type": np.asarray([q.type_id for q in keep_q], np.int8),
+        "tokens": np.stack([encode(q.text) for q in keep_q]).astype(np.int32) if keep_q
+        else np.zeros((0, MAX_QUESTION_TOKENS), np.int32),
+        "answer": np.asarray([ANSWER_VOCAB.id(q.answer) for q in keep_q], np.int32),
+        "referent": np.asarray([q.referent for q in keep_q], np.int32),
+        "subject": np.asarray([q.subject for q in keep_q], np.int32),
+        "room": np.asarray([q.room for q in keep_q], np.int32),
+        "target_pose": targets[sel].astype(np.float32),
+        "target_visible": np.stack([view[q.targets][1] for q in keep_q]).astype(np.float32).reshape(-1, 2),
+        "start_pose": starts[sel],
+        "actions": path["actions"][sel].astype(np.int8).reshape(-1, L),
+        "n_actions": path["n_actions"][sel].astype(np.int32),
+        "expert_poses": path["poses"][sel].astype(np.float32).reshape(-1, L + 1, 3),
+        "final_pose": final[sel].astype(np.float32),
+        "final_visible": fvis[sel].astype(np.float32),
+        "spawn_pose": path["spawn_pose"][sel].astype(np.float32).reshape(-1, 3, 3),
+        "spawn_valid": path["spawn_valid"][sel].astype(bool).reshape(-1, 3),
+        "spawn_d0": path["spawn_d0"][sel].astype(np.float32).reshape(-1, 3),
+        "d_start": path["d_start"][sel].astype(np.float32),
+    }
+    out["counts"] = dict(counts)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# The generate command: parallel, resumable
+# ---------------------------------------------------------------------------
+
+_WORKER = {}
+
+
+def _init_worker(cfg_json, seed, partial, cache_dir):
+    import jax
+
+    if cache_dir:
+        jax.config.update("jax_compilation_cache_dir", cache_dir)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+    _WORKER.update(cfg=DataConfig.from_json(cfg_json), seed=seed, partial=partial)
+
+
+def _work(index):
+    cfg, seed, partial = _WORKER["cfg"], _WORKER["seed"], _WORKER["partial"]
+    _write_partial(partial, index, process_house(cfg, seed, index))
+    return index
+
+
+def _partial_path(partial, index):
+    return os.path.join(partial, f"house_{index:05d}.pkl")
+
+
+def _write_partial(partial, index, result):
+    tmp = _partial_path(partial, index) + f".tmp{os.getpid()}"
+    with open(tmp, "wb") as f:
+        pickle.dump(result, f, protocol=4)
+    os.replace(tmp, _partial_path(partial, index))
+
+
+def _read_partial(partial, index):
+    try:
+        with open(_partial_path(partial, index), "rb") as f:
+            return pickle.load(f)
+    except Exception:  # a torn or foreign file: the house is simply redone
+        return None
+
+
+def generate(out: str, cfg: DataConfig, seed: int = 0, workers: int = 1, overwrite: bool = False,
+             progress: bool = True, stop_after: int | None = None) -> dict:
+    """Generate (or resume) the dataset in `out`; returns the manifest.
+
+    `stop_after` (for tests of resumption): return after that many houses were newly done, as a kill would.
+    """
+    from mindjax.data import storage
+
+    if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer (got {seed!r})")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive integer (got {workers!r})")
+    partial = os.path.join(out, PARTIAL)
+    job = {"format_version": FORMAT_VERSION, "config": cfg.to_json(), "seed": int(seed)}
+    if os.path.exists(os.path.join(out, storage.MANIFEST)) or (
+            os.path.isdir(out) and os.listdir(out) and not os.path.isdir(partial)):
+        if not overwrite:
+            raise FileExistsError(f"{out!r} already holds a dataset or other files; pass --overwrite to replace it")
+        shutil.rmtree(out)
+    if os.path.isdir(partial):
+        try:
+            with open(os.path.join(partial, "job.json")) as f:
+                old = json.load(f)
+        except Exception:
+            old = None
+        if old != job:
+            if not overwrite:
+                raise FileExistsError(
+                    f"{out!r} holds an unfinished generation with a different config or seed "
+                    f"({os.path.join(partial, 'job.json')}); pass --overwrite to start over")
+            shutil.rmtree(out)
+    os.makedirs(partial, exist_ok=True)
+    with open(os.path.join(partial, "job.json"), "w") as f:
+        json.dump(job, f, sort_keys=True)
+
+    todo = [i for i in range(cfg.n_houses) if _read_partial(partial, i) is None]
+    from tqdm import tqdm
+
+    bar = tqdm(total=cfg.n_houses, initial=cfg.n_houses - len(todo), desc="houses", unit="house",
+               disable=not progress)
+    done_now = 0
+    if todo and workers == 1:
+        for i in todo:
+            _write_partial(partial, i, process_house(cfg, seed, i))
+            bar.update()
+            done_now += 1
+            if stop_after is not None and done_now >= stop_after:
+                bar.close()
+                return {}
+    elif todo:
+        import multiprocessing as mp
+
+        import jax
+
+        cache = jax.config.jax_compilation_cache_dir
+        with mp.get_context("spawn").Pool(workers, _init_worker, (cfg.to_json(), int(seed), partial, cache)) as pool:
+            for _ in pool.imap_unordered(_work, todo):
+                bar.update()
+                done_now += 1
+                if stop_after is not None and done_now >= stop_after:
+                    pool.terminate()
+                    bar.close()
+                    return {}
+    bar.close()
+    results = [_read_partial(partial, i) for i in range(cfg.n_houses)]
+    if any(r is None for r in results):
+        missing = [i for i, r in enumerate(results) if r is None]
+        raise RuntimeError(f"houses {missing[:10]} could not be read back from {partial}")
+    manifest = storage.write_dataset(out, cfg, int(seed), results, split_of_houses(cfg, seed))
+    shutil.rmtree(partial)
+    return manifest

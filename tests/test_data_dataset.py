@@ -1,0 +1,276 @@
+"""The generated dataset: splits, expert replay, spawns, determinism and resume, the on-disk
+format and its checks, the stats command and the training loader.
+
+One tiny dataset is generated per module (about a minute on two cores); every test reads it.
+"""
+
+import json
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mindjax.cli import main
+from mindjax.data import DatasetError, SPLITS, answer_from_ground_truth, load_dataset, preset, verify
+from mindjax.data.generate import demonstrator, generate
+from mindjax.data.loader import Loader
+from mindjax.data.questions import QUESTION_TYPES
+from mindjax.data.stats import dataset_stats
+from mindjax.scenes import generate_house
+from mindjax.sim.camera import render
+from mindjax.sim.env import EQAEnv, Episode
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """The tiny preset, generated once per test session: pytest-xdist workers share one copy
+    (the first to take the lock generates it, the others wait and read it)."""
+    import fcntl
+
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    out = str(root / "mindjax_data_tiny")
+    with open(str(root / "mindjax_data_tiny.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if not os.path.exists(os.path.join(out, "manifest.json")):
+                generate(out, preset("tiny"), seed=0, workers=1, progress=False, overwrite=True)
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+    return out
+
+
+@pytest.fixture(scope="module")
+def ds(tiny):
+    return load_dataset(tiny)
+
+
+def _files(path):
+    out = {}
+    for root, _, names in os.walk(path):
+        for n in names:
+            p = os.path.join(root, n)
+            with open(p, "rb") as f:
+                out[os.path.relpath(p, path)] = f.read()
+    return out
+
+
+def test_splits_share_no_house_and_houses_match_their_seeds(ds):
+    seeds = {s: set(ds[s].house_seed.tolist()) for s in SPLITS}
+    assert all(seeds[s] for s in SPLITS)
+    assert not (seeds["train"] & seeds["val"]) and not (seeds["train"] & seeds["test"]) and not (seeds["val"] & seeds["test"])
+    houses = json.load(open(os.path.join(ds.path, "houses.json")))
+    assert len(houses) == ds.config.n_houses
+    for h in houses[:5]:
+        assert generate_house(h["seed"]).fingerprint() == h["fingerprint"]
+
+
+def test_stored_answers_match_the_regenerated_houses(ds):
+    n = 0
+    for s in SPLITS:
+        sp = ds[s]
+        for i in range(len(sp.text)):
+            house = generate_house(int(sp.house_seed[sp.questions["house"][i]]))
+            qt = QUESTION_TYPES[sp.questions["type"][i]]
+            assert answer_from_ground_truth(house, qt, sp.text[i]) == sp.answer_text[i]
+            assert ds.vocab["answer"][sp.questions["answer"][i]] == sp.answer_text[i]
+            n += 1
+    assert n > 100
+
+
+def test_expert_replay_success_and_targets(ds):
+    rep = ds.report["expert"]
+    assert rep["replay_success"] >= 0.99
+    assert rep["failed"] == ds.report["dropped"]["expert_failed"]
+    cfg = ds.config
+    for s in SPLITS:
+        q = ds[s].questions
+        two = q["subject"] >= 0
+        assert (q["target_visible"][:, 0] >= cfg.min_visible).all()
+        assert (q["target_visible"][two, 1] >= cfg.min_visible).all()
+        assert (q["final_visible"][:, 0] >= cfg.min_visible).all()
+        assert (np.linalg.norm(q["final_pose"][:, :2] - q["target_pose"][:, :2], axis=1) <= cfg.success_radius).all()
+        n = q["n_actions"]
+        acts = q["actions"].astype(int)
+        assert ((acts >= 0).sum(1) == n).all()
+        assert (acts[np.arange(len(n)), n - 1] == 3).all(), "every path ends with stop"
+        assert ((acts[:, :][acts >= 0] >= 0) & (acts[acts >= 0] <= 3)).all()
+
+
+def test_spawns_are_poses_before_the_end(ds):
+    q = ds["train"].questions
+    n = q["n_actions"]
+    for k, T in enumerate((10, 30, 50)):
+        valid = q["spawn_valid"][:, k]
+        assert np.array_equal(valid, n - 1 - T >= 0)
+        i = np.flatnonzero(valid)
+        assert np.allclose(q["spawn_pose"][i, k], q["expert_poses"][i, n[i] - 1 - T])
+        assert np.isfinite(q["spawn_d0"][i, k]).all() and (q["spawn_d0"][i, k] >= 0).all()
+    t50, t10 = q["spawn_valid"][:, 2], q["spawn_valid"][:, 0]
+    assert (q["spawn_d0"][t50, 2] >= q["spawn_d0"][t50, 0] - 1e-3).mean() > 0.9
+    assert t10.mean() > 0.9 and t50.mean() < t10.mean()
+
+
+def test_replay_in_the_env_independently(ds):
+    """Replay three stored demonstrations with EQAEnv.step (not the generator's scan)."""
+    sp = ds["test"]
+    demo = demonstrator(ds.config)
+    env = EQAEnv(demo.env.config)
+    step, reset = jax.jit(env.step), jax.jit(env.reset)
+    q = sp.questions
+    for i in range(3):
+        scene = jax.tree_util.tree_map(lambda x: jnp.asarray(x[q["house"][i]]), _scene(sp))
+        state = reset(jax.random.key(0), scene, Episode(q["start_pose"][i], q["target_pose"][i, :2]))
+        for a in q["actions"][i][: q["n_actions"][i]]:
+            state = step(state, jnp.int32(a))
+        pose = np.asarray(state.pose)
+        assert np.linalg.norm(pose[:2] - q["target_pose"][i, :2]) <= ds.config.success_radius
+        seg = np.asarray(state.obs.segmentation)
+        obj = np.where(seg >= 0, np.asarray(scene.box_object)[np.clip(seg, 0, None)], -1)
+        assert (obj == q["referent"][i]).mean() >= ds.config.min_visible
+        assert bool(state.info["terminated"])
+
+
+def _scene(sp):
+    from mindjax.scenes.arrays import SceneArrays
+
+    return SceneArrays(**sp.scenes)
+
+
+def test_render_from_stored_poses(ds):
+    sp = ds["val"]
+    q = sp.questions
+    scene = jax.tree_util.tree_map(lambda x: jnp.asarray(x[q["house"][0]]), _scene(sp))
+    frame = render(scene, q["target_pose"][0], demo_cam(ds))
+    assert frame.rgb.shape == (64, 64, 3)
+
+
+def demo_cam(ds):
+    return demonstrator(ds.config).env.config.camera
+
+
+def test_resume_is_byte_identical(tmp_path):
+    cfg = preset("tiny", n_houses=4)
+    full, part = str(tmp_path / "full"), str(tmp_path / "part")
+    generate(full, cfg, seed=3, workers=1, progress=False)
+    assert generate(part, cfg, seed=3, workers=2, progress=False, stop_after=2) == {}  # "killed" half-way
+    assert not os.path.exists(os.path.join(part, "manifest.json"))
+    assert 1 <= len([f for f in os.listdir(os.path.join(part, ".partial")) if f.endswith(".pkl")]) < 4
+    generate(part, cfg, seed=3, workers=1, progress=False)
+    a, b = _files(full), _files(part)
+    assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
+    assert not os.path.exists(os.path.join(part, ".partial"))
+    # resuming with another seed is refused, not mixed in
+    mixed = str(tmp_path / "mixed")
+    generate(mixed, cfg, seed=3, workers=1, progress=False, stop_after=1)
+    with pytest.raises(FileExistsError, match="different config or seed"):
+        generate(mixed, cfg, seed=4, workers=1, progress=False)
+
+
+def test_never_overwrites(tiny, tmp_path):
+    before = _files(tiny)
+    with pytest.raises(FileExistsError, match="overwrite"):
+        generate(tiny, preset("tiny"), seed=0, progress=False)
+    assert main(["data", "generate", "--preset", "tiny", "--out", tiny, "--quiet"]) == 2
+    assert _files(tiny) == before
+    busy = tmp_path / "busy"
+    busy.mkdir()
+    (busy / "notes.txt").write_text("mine")
+    with pytest.raises(FileExistsError):
+        generate(str(busy), preset("tiny"), seed=0, progress=False)
+    assert (busy / "notes.txt").read_text() == "mine"
+
+
+@pytest.mark.parametrize("damage", ["missing", "truncated", "altered"])
+def test_damaged_files_are_named(tiny, tmp_path, damage, capsys):
+    bad = str(tmp_path / "bad")
+    shutil.copytree(tiny, bad)
+    victim = os.path.join(bad, "train", "q_actions.npy")
+    if damage == "missing":
+        os.remove(victim)
+    elif damage == "truncated":
+        data = open(victim, "rb").read()
+        open(victim, "wb").write(data[: len(data) // 2])
+    else:
+        data = bytearray(open(victim, "rb").read())
+        data[-1] ^= 1
+        open(victim, "wb").write(bytes(data))
+    with pytest.raises(DatasetError, match=f"q_actions.npy: {damage}"):
+        load_dataset(bad)
+    capsys.readouterr()
+    assert main(["data", "stats", bad]) != 0
+    assert "q_actions.npy" in capsys.readouterr().err
+
+
+def test_unknown_version_and_missing_manifest(tiny, tmp_path, capsys):
+    bad = str(tmp_path / "v99")
+    shutil.copytree(tiny, bad)
+    m = json.load(open(os.path.join(bad, "manifest.json")))
+    m["format_version"] = 99
+    json.dump(m, open(os.path.join(bad, "manifest.json"), "w"))
+    with pytest.raises(DatasetError, match="manifest.json: format version 99"):
+        verify(bad)
+    assert main(["data", "stats", bad, "--json"]) != 0
+    assert "manifest.json" in capsys.readouterr().err
+    os.remove(os.path.join(bad, "manifest.json"))
+    with pytest.raises(DatasetError, match="manifest.json: missing"):
+        load_dataset(bad)
+
+
+def test_stats_json(tiny, capsys):
+    capsys.readouterr()
+    assert main(["data", "stats", tiny, "--json"]) == 0
+    st = json.loads(capsys.readouterr().out)
+    assert st["houses_shared_between_splits"] == 0
+    assert st["expert_replay_success"] >= 0.99
+    assert set(st["blindfold_accuracy"]) == set(QUESTION_TYPES) == set(st["chance_accuracy"])
+    for t in QUESTION_TYPES:
+        k = st["blindfold"]["balanced"][t]["k"]
+        assert st["chance_accuracy"][t] == pytest.approx(1 / k, abs=1e-4)
+    assert main(["data", "stats", tiny]) == 0
+    text = capsys.readouterr().out
+    assert "blindfold" in text and "expert path length" in text
+    assert dataset_stats(tiny)["counts"]["train"]["questions"] == len(load_dataset(tiny)["train"])
+
+
+def test_loader_batches(ds):
+    loader = Loader(ds, "train", batch_size=16)
+    traces = []
+
+    @jax.jit
+    def consume(batch):
+        traces.append(1)
+        return jnp.sum(batch.action_mask * batch.valid[:, None]), batch.scene.box_center.sum()
+
+    seen = []
+    shapes = None
+    for batch in loader.epoch(jax.random.key(0)):
+        s = jax.tree_util.tree_map(lambda x: x.shape, batch)
+        shapes = shapes or s
+        assert s == shapes
+        consume(batch)
+        seen += np.asarray(batch.index)[np.asarray(batch.valid)].tolist()
+    assert len(traces) == 1, "one compile for every batch"
+    assert sorted(seen) == sorted(loader.indices.tolist())
+    b = next(loader.epoch(jax.random.key(0)))
+    assert b.tokens.shape == (16, 16) and b.actions.shape == (16, ds.config.max_actions)
+    assert b.scene.box_center.shape == (16, 128, 3) and b.scene.free.shape[0] == 16
+    i = np.asarray(b.index)
+    q = ds["train"].questions
+    assert np.array_equal(np.asarray(b.answer), q["answer"][i])
+    assert np.array_equal(np.asarray(b.action_mask).sum(1), q["n_actions"][i])
+    assert np.array_equal(np.asarray(b.scene.n_boxes), ds["train"].scenes["n_boxes"][q["house"][i]])
+    assert np.array_equal(loader.order(jax.random.key(0)), loader.order(jax.random.key(0)))
+    assert not np.array_equal(loader.order(jax.random.key(0)), loader.order(jax.random.key(1)))
+
+
+def test_balancing_off_keeps_the_pool(tmp_path):
+    out = str(tmp_path / "off")
+    m = generate(out, preset("tiny", n_houses=3, balance=False), seed=5, progress=False)
+    ds = load_dataset(out)
+    for s in SPLITS:
+        assert len(ds[s]) == len(ds[s].text) == m["counts"]["questions"][s]
+    assert dataset_stats(ds)["balance"] is False
