@@ -137,3 +137,13 @@ def jit_init(model, key):
     """`model._init_params(key)` compiled once per (hashable, frozen) model: one XLA program for the
     whole initialisation instead of one dispatch per random draw."""
     return model._init_params(key)
+
+
+class PureModel:
+    """Base of the model classes: `init(key)` checks the typed key and runs the subclass's
+    `_init_params(key)` as one compiled program."""
+
+    def init(self, key):
+        """A fresh parameter pytree (jitted; typed key)."""
+        require_key(key, f"{type(self).__name__}.init")
+        return jit_init(self, key)

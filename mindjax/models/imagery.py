@@ -133,7 +133,7 @@ class _ImageryModule(nn.Module):
 
 
 @dataclasses.dataclass(frozen=True)
-class ImageryModel:
+class ImageryModel(C.PureModel):
     """The MDN-RNN as pure functions over an explicit parameter pytree. carry = (c, h) of the LSTM."""
 
     config: ImageryConfig = ImageryConfig()
@@ -145,11 +145,6 @@ class ImageryModel:
     def initial_carry(self, batch_shape: tuple[int, ...] = ()):
         z = jnp.zeros(tuple(batch_shape) + (self.config.hidden,), jnp.float32)
         return (z, z)
-
-    def init(self, key):
-        """A fresh parameter pytree (jitted; typed key)."""
-        C.require_key(key, "ImageryModel.init")
-        return C.jit_init(self, key)
 
     def _init_params(self, key):
         c = self.config

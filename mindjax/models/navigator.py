@@ -132,7 +132,7 @@ def _where_tree(cond, a, b):
 
 
 @dataclasses.dataclass(frozen=True)
-class Navigator:
+class Navigator(C.PureModel):
     """Planner + controller as pure functions over an explicit parameter pytree."""
 
     config: NavigatorConfig = NavigatorConfig()
@@ -152,11 +152,6 @@ class Navigator:
 
     def planner_hidden(self, planner_carry):
         return planner_carry[1] if self.config.rnn == "lstm" else planner_carry
-
-    def init(self, key):
-        """A fresh parameter pytree (jitted; typed key)."""
-        C.require_key(key, "Navigator.init")
-        return C.jit_init(self, key)
 
     def _init_params(self, key):
         c = self.config

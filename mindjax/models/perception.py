@@ -150,17 +150,12 @@ class _PerceptionModule(nn.Module):
 
 
 @dataclasses.dataclass(frozen=True)
-class PerceptionCNN:
+class PerceptionCNN(C.PureModel):
     config: PerceptionConfig = PerceptionConfig()
 
     @property
     def module(self) -> _PerceptionModule:
         return _PerceptionModule(self.config)
-
-    def init(self, key):
-        """A fresh parameter pytree (jitted; typed key)."""
-        C.require_key(key, "PerceptionCNN.init")
-        return C.jit_init(self, key)
 
     def _init_params(self, key):
         s = self.config.image_size

@@ -80,17 +80,12 @@ def with_mental_image(frame_feats, mask, mental_feat):
 
 
 @dataclasses.dataclass(frozen=True)
-class QAModel:
+class QAModel(C.PureModel):
     config: QAConfig = QAConfig()
 
     @property
     def module(self) -> _QAModule:
         return _QAModule(self.config)
-
-    def init(self, key):
-        """A fresh parameter pytree (jitted; typed key)."""
-        C.require_key(key, "QAModel.init")
-        return C.jit_init(self, key)
 
     def _init_params(self, key):
         c = self.config

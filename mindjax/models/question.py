@@ -64,17 +64,12 @@ class QuestionModule(nn.Module):
 
 
 @dataclasses.dataclass(frozen=True)
-class QuestionEncoder:
+class QuestionEncoder(C.PureModel):
     config: QuestionConfig = QuestionConfig()
 
     @property
     def module(self) -> QuestionModule:
         return QuestionModule(self.config)
-
-    def init(self, key):
-        """A fresh parameter pytree (jitted; typed key)."""
-        C.require_key(key, "QuestionEncoder.init")
-        return C.jit_init(self, key)
 
     def _init_params(self, key):
         t = jnp.zeros((1, self.config.max_len), jnp.int32)

@@ -108,7 +108,7 @@ def gaussian_sample(key, mu, logvar):
 
 
 @dataclasses.dataclass(frozen=True)
-class VAE:
+class VAE(C.PureModel):
     """The beta-VAE as pure functions over an explicit parameter pytree."""
 
     config: VAEConfig = VAEConfig()
@@ -116,11 +116,6 @@ class VAE:
     @property
     def module(self) -> _VAEModule:
         return _VAEModule(self.config)
-
-    def init(self, key):
-        """A fresh parameter pytree (jitted; typed key)."""
-        C.require_key(key, "VAE.init")
-        return C.jit_init(self, key)
 
     def _init_params(self, key):
         s = self.config.image_size
