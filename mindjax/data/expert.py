@@ -30,6 +30,7 @@ from mindjax.sim.expert import expert_action
 from mindjax.sim.physics import STOP, TURN_LEFT, TURN_RIGHT
 
 SPAWN_T = (10, 30, 50)
+SPAWN_LEVELS = tuple(f"T-{t}" for t in SPAWN_T)  # names of the spawn levels, in order
 
 
 def _wrap(a):
