@@ -16,9 +16,12 @@ from mindjax.scenes.house import House  # noqa: E402
 
 
 def plot_topdown(house: House, path: str | None = None, paths: dict[str, np.ndarray] | None = None,
-                 target=None, title: str | None = None, show_grid: bool = False, label_objects: bool = True):
+                 target=None, title: str | None = None, show_grid: bool = False, label_objects: bool = True,
+                 styles: dict[str, dict] | None = None):
     """Draw the house from above; `paths` maps a legend name to an (T, 2 or 3) array of poses.
 
+    `styles` optionally maps a path name to matplotlib line keywords (e.g. {"color": "k", "ls": "--"});
+    paths without a given colour take the next colour of the default cycle.
     Returns the matplotlib Figure; writes a PNG when `path` is given.
     """
     W, D = house.size
@@ -43,10 +46,14 @@ def plot_topdown(house: House, path: str | None = None, paths: dict[str, np.ndar
             x0, y0, _, x1, y1, _ = o.aabb
             ax.text((x0 + x1) / 2, (y0 + y1) / 2, o.kind.replace("_", " "), fontsize=5, ha="center", va="center")
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    for k, (name, p) in enumerate((paths or {}).items()):
+    k = 0
+    for name, p in (paths or {}).items():
         p = np.asarray(p)
-        col = colors[k % len(colors)]
-        ax.plot(p[:, 0], p[:, 1], "-", color=col, lw=1.8, label=name)
+        style = {"ls": "-", "lw": 1.8, **(styles or {}).get(name, {})}
+        if "color" not in style:
+            style["color"], k = colors[k % len(colors)], k + 1
+        col = style["color"]
+        ax.plot(p[:, 0], p[:, 1], label=name, **style)
         ax.plot(p[0, 0], p[0, 1], "o", color=col, ms=6)
         if p.shape[1] >= 3:
             ax.arrow(p[-1, 0], p[-1, 1], 0.3 * np.cos(p[-1, 2]), 0.3 * np.sin(p[-1, 2]), color=col, width=0.03)
@@ -68,3 +75,18 @@ def plot_topdown(house: House, path: str | None = None, paths: dict[str, np.ndar
         os.replace(tmp, path)
     plt.close(fig)
     return fig
+
+
+EXPERT_STYLE = {"color": "k", "ls": "--", "lw": 1.5}
+
+
+def plot_episode_paths(house: House, path: str | None, expert=None, agents: dict[str, np.ndarray] | None = None,
+                       target=None, title: str | None = None):
+    """The paper's Figure 7: the house plan with the expert path (black, dashed) and one path per agent.
+
+    expert: (T, 2 or 3) poses (x, y[, yaw]) or None; agents: name -> (T_i, 2 or 3) poses, e.g.
+    {"PACMAN": ..., "MIND": ...}; target: (x, y) of the goal. Returns the Figure; writes a PNG at `path`.
+    """
+    paths = {} if expert is None else {"expert": expert}
+    paths.update(agents or {})
+    return plot_topdown(house, path, paths=paths, target=target, title=title, styles={"expert": EXPERT_STYLE})

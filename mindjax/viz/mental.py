@@ -1,0 +1,125 @@
+"""Mental images: the agent's decoded imagined subgoals next to what it really saw.
+
+Frames are composed in numpy so that every frame's pixels appear exactly (upscaled by an integer
+`scale`, nearest neighbour) in the written picture; text labels are rendered by matplotlib into
+separate bands that never overlap a frame.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from mindjax.viz.frames import _upscale, _write, save_gif, to_uint8
+
+LABEL_W = 56  # px: width of the row-label column on the left of the grid (when labels are drawn)
+BAND_H = 12  # px: height of the step-index band above each row pair (when labels are drawn)
+SEP = 1  # px: white separator between frames and between row pairs
+
+# action -> indicator colour: forward, left, right, stop
+ACTION_COLORS = np.array([[40, 170, 60], [40, 110, 220], [240, 150, 20], [210, 30, 30]], np.uint8)
+
+
+@lru_cache(maxsize=256)
+def _text(s: str, width: int, height: int, fontsize: float = 8.0) -> np.ndarray:
+    """Black text centred on white, as a (height, width) uint8 image (255 = white)."""
+    fig = Figure(figsize=(width / 72.0, height / 72.0), dpi=72)
+    canvas = FigureCanvasAgg(fig)
+    fig.text(0.5, 0.5, s, ha="center", va="center", fontsize=fontsize)
+    canvas.draw()
+    rgba = np.asarray(canvas.buffer_rgba())
+    return rgba[:height, :width, :3].min(axis=-1)
+
+
+def _paste_text(img: np.ndarray, s: str, y: int, x: int, h: int, w: int):
+    if h > 0 and w > 0:
+        img[y:y + h, x:x + w] = np.minimum(img[y:y + h, x:x + w], _text(s, w, h)[..., None])
+
+
+def _check_pair(real, imagined) -> tuple[np.ndarray, np.ndarray]:
+    real, imagined = to_uint8(real), to_uint8(imagined)
+    if real.ndim != 4 or real.shape[-1] != 3 or real.shape != imagined.shape:
+        raise ValueError(f"real and imagined must both be (T, H, W, 3); got {real.shape} and {imagined.shape}")
+    return real, imagined
+
+
+def shown_steps(t: int, planned=None) -> np.ndarray:
+    """Indices of the steps a grid shows: the planner steps of `planned` (T,) bool, or all if none are."""
+    if planned is None:
+        return np.arange(t)
+    planned = np.asarray(planned, bool).reshape(-1)
+    if planned.shape[0] != t:
+        raise ValueError(f"planned has {planned.shape[0]} steps, frames have {t}")
+    idx = np.flatnonzero(planned)
+    return idx if idx.size else np.arange(t)
+
+
+def mental_image_grid(path: str, real, imagined, planned=None, titles=None, scale: int = 2,
+                      max_columns: int = 12, labels: bool = True, row_labels=("real", "imagined")) -> str:
+    """Write a PNG grid: per shown step a column with the real frame above the imagined one.
+
+    real, imagined: (T, H, W, 3) float in [0, 1] (imagined[t] is the mental image decoded at step t,
+    the agent's imagined next subgoal); planned: optional (T,) bool, show only planner steps (all if
+    none is set); titles: optional length-T strings above the columns (default: the step index).
+    Steps wrap onto several row pairs of at most `max_columns` columns. With frames upscaled to
+    (h, w) = (H*scale, W*scale) and L = LABEL_W, B = BAND_H if `labels` else 0, the frame of the
+    c-th column of row pair r sits at x = L + c*(w+SEP), y = r*(B + 2h + 2*SEP) + B (real) and
+    y + h + SEP (imagined). Returns `path`.
+    """
+    real, imagined = _check_pair(real, imagined)
+    idx = shown_steps(real.shape[0], planned)
+    real, imagined = _upscale(real[idx], scale), _upscale(imagined[idx], scale)
+    n, h, w, _ = real.shape
+    cols, pairs = min(n, max_columns), -(-n // max_columns)
+    lw, bh = (LABEL_W, BAND_H) if labels else (0, 0)
+    pair_h = bh + 2 * h + 2 * SEP
+    grid = np.full((pairs * pair_h - SEP, lw + cols * (w + SEP) - SEP, 3), 255, np.uint8)
+    for i in range(n):
+        r, c = divmod(i, max_columns)
+        x, y = lw + c * (w + SEP), r * pair_h + bh
+        grid[y:y + h, x:x + w] = real[i]
+        grid[y + h + SEP:y + 2 * h + SEP, x:x + w] = imagined[i]
+        if labels:
+            _paste_text(grid, str(titles[idx[i]]) if titles is not None else str(idx[i]), y - bh, x, bh, w)
+    if labels:
+        for r in range(pairs):
+            y = r * pair_h + bh
+            _paste_text(grid, row_labels[0], y, 0, h, lw - 2)
+            _paste_text(grid, row_labels[1], y + h + SEP, 0, h, lw - 2)
+    _write(path, grid)
+    return path
+
+
+def inset_frames(real, imagined, scale: int = 3, inset_fraction: float = 0.4, actions=None) -> np.ndarray:
+    """(T, H*scale, W*scale, 3) uint8: each real frame with imagined[t] inset in the top-right corner.
+
+    The inset is `inset_fraction` of the frame width, resized from the imagined frame by nearest
+    neighbour, inside a 1-px white border; the whole inset box is (ih+2, iw+2) px at the top-right
+    corner. actions: optional (T,) ints (0 forward, 1 left, 2 right, 3 stop) drawn as a coloured
+    square in the bottom-left corner.
+    """
+    real, imagined = _check_pair(real, imagined)
+    _, H, W, _ = real.shape
+    out = _upscale(real, scale).copy()
+    fw = W * scale
+    iw = max(1, min(fw - 2, int(round(inset_fraction * fw))))
+    ih = max(1, min(H * scale - 2, int(round(iw * H / W))))
+    rows, cols = np.arange(ih) * H // ih, np.arange(iw) * W // iw
+    out[:, :ih + 2, fw - iw - 2:] = 255
+    out[:, 1:ih + 1, fw - iw - 1:fw - 1] = imagined[:, rows][:, :, cols]
+    if actions is not None:
+        a = np.clip(np.asarray(actions, int).reshape(-1), 0, len(ACTION_COLORS) - 1)
+        s = max(3, H * scale // 8)
+        out[:, -s - 1:-1, 1:s + 1] = ACTION_COLORS[a][:, None, None]
+    return out
+
+
+def episode_gif_with_inset(path: str, real, imagined, fps: float = 6.0, scale: int = 3,
+                           inset_fraction: float = 0.4, actions=None) -> str:
+    """Write an animated GIF of the episode, real frames (T, H, W, 3) with the imagined next subgoal
+    (T, H, W, 3) inset top-right (see `inset_frames`). Returns `path`."""
+    frames = inset_frames(real, imagined, scale, inset_fraction, actions)
+    return save_gif(path, frames.astype(np.float32) / 255.0, fps=fps, scale=1)  # save_gif takes [0, 1] floats

@@ -1,0 +1,124 @@
+"""Pictures: mental-image grids and inset GIFs keep frame pixels exact; plots write PNGs."""
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from mindjax.viz import (episode_gif_with_inset, mental_image_grid, plot_episode_paths, plot_fewshot,
+                         plot_learning_curves, plot_topdown, to_uint8)
+from mindjax.viz.mental import BAND_H, LABEL_W, SEP
+
+T, H, W = 7, 16, 16
+
+
+def _frames(seed):
+    """(T, H, W, 3) frames with values in {0, .5, 1} (few colours, so GIF palettes are exact)."""
+    return np.random.default_rng(seed).integers(0, 3, (T, H, W, 3)).astype(np.float32) / 2
+
+
+def _up(f, s):
+    return to_uint8(f).repeat(s, 0).repeat(s, 1)
+
+
+@pytest.mark.parametrize("labels", [False, True])
+def test_grid_keeps_frames_exact(tmp_path, labels):
+    real, imag, s, cols = _frames(0), _frames(1), 2, 3
+    p = mental_image_grid(str(tmp_path / "g.png"), real, imag, scale=s, max_columns=cols, labels=labels)
+    img = iio.imread(p)[..., :3]
+    h, w = H * s, W * s
+    lw, bh = (LABEL_W, BAND_H) if labels else (0, 0)
+    pairs, pair_h = 3, bh + 2 * h + 2 * SEP  # 7 steps over 3 columns
+    assert img.shape == (pairs * pair_h - SEP, lw + cols * (w + SEP) - SEP, 3)
+    for i in range(T):
+        r, c = divmod(i, cols)
+        x, y = lw + c * (w + SEP), r * pair_h + bh
+        np.testing.assert_array_equal(img[y:y + h, x:x + w], _up(real[i], s))
+        np.testing.assert_array_equal(img[y + h + SEP:y + 2 * h + SEP, x:x + w], _up(imag[i], s))
+    if labels:
+        assert (img[:bh, lw:] < 128).any() and (img[bh:bh + h, :lw] < 128).any()  # some text was drawn
+
+
+def test_grid_planned_selects_columns(tmp_path):
+    real, imag = _frames(0), _frames(1)
+    planned = np.array([1, 0, 0, 1, 0, 1, 0], bool)
+    img = iio.imread(mental_image_grid(str(tmp_path / "p.png"), real, imag, planned, scale=1, labels=False))
+    assert img.shape[:2] == (2 * H + SEP, 3 * W + 2 * SEP)
+    for c, t in enumerate([0, 3, 5]):
+        np.testing.assert_array_equal(img[:H, c * (W + SEP):c * (W + SEP) + W, :3], to_uint8(real[t]))
+    none = np.zeros(T, bool)  # no planner step: all steps shown
+    img = iio.imread(mental_image_grid(str(tmp_path / "n.png"), real, imag, none, scale=1, labels=False))
+    assert img.shape[1] == T * W + (T - 1) * SEP
+    titled = mental_image_grid(str(tmp_path / "t.png"), real, imag, planned, titles=[f"t{i}" for i in range(T)])
+    assert iio.imread(titled).shape[1] == LABEL_W + 3 * (2 * W + SEP) - SEP
+
+
+def test_gif_inset(tmp_path):
+    real, imag, s, frac = _frames(2), 1.0 - _frames(2), 3, 0.4
+    gif = iio.imread(episode_gif_with_inset(str(tmp_path / "e.gif"), real, imag, scale=s, inset_fraction=frac),
+                     index=None)[..., :3]
+    fw = W * s
+    iw = int(round(frac * fw))
+    ih = iw  # square frames
+    assert gif.shape == (T, H * s, fw, 3)
+    box = np.zeros((H * s, fw), bool)
+    box[:ih + 2, fw - iw - 2:] = True
+    for t in range(T):
+        up = _up(real[t], s)
+        np.testing.assert_array_equal(gif[t][~box], up[~box])
+        assert (gif[t][box] != up[box]).any()
+        assert (gif[t][0, fw - iw - 2:] == 255).all()  # white border
+        inset = gif[t][1:ih + 1, fw - iw - 1:fw - 1]
+        src = to_uint8(imag[t])[np.arange(ih) * H // ih][:, np.arange(iw) * W // iw]
+        np.testing.assert_array_equal(inset, src)
+    acts = episode_gif_with_inset(str(tmp_path / "a.gif"), real, imag, scale=s, actions=np.arange(T) % 4)
+    assert iio.imread(acts, index=None).shape[0] == T
+
+
+@pytest.fixture(scope="module")
+def house():
+    from mindjax.scenes.config import HouseConfig
+    from mindjax.scenes.house import generate_house
+    return generate_house(0, HouseConfig())
+
+
+def test_episode_paths(tmp_path, house):
+    pts = house.free_points()
+    expert = np.concatenate([pts[:20], np.zeros((20, 1))], 1)
+    agents = {"PACMAN": pts[5:25], "MIND": pts[:18] + 0.05}
+    p = tmp_path / "fig7.png"
+    plot_episode_paths(house, str(p), expert=expert, agents=agents, target=pts[19], title="fig 7")
+    assert iio.imread(p).ndim == 3
+    plot_topdown(house, str(tmp_path / "plain.png"), paths={"expert": expert})  # unchanged call still works
+    assert (tmp_path / "plain.png").exists() and not list(tmp_path.glob("*.tmp.png"))
+
+
+def _records(stages=("bc", "a2c")):
+    recs = []
+    for k, st in enumerate(stages):
+        for i in range(10):
+            recs.append({"step": k * 10 + i, "stage": st, "loss": 1.0 / (i + 1), "acc": None if i == 3 else i / 10})
+    return recs
+
+
+def test_learning_curves(tmp_path):
+    p = plot_learning_curves(str(tmp_path / "c.png"), _records(), ["loss", "acc", "missing"], smooth=3)
+    assert iio.imread(p).ndim == 3
+    p = plot_learning_curves(str(tmp_path / "s.png"), _records(), "loss", stage="a2c", title="a2c")
+    assert iio.imread(p).ndim == 3
+    runs = {"MIND": _records(), "PACMAN": _records(("a2c",))}
+    p = plot_learning_curves(str(tmp_path / "r.png"), runs, ["acc", "loss"])
+    assert iio.imread(p).ndim == 3 and not list(tmp_path.glob("*.tmp.png"))
+    with pytest.raises(ValueError, match="nope"):
+        plot_learning_curves(str(tmp_path / "x.png"), _records(), ["nope", "nada"])
+    with pytest.raises(ValueError):
+        plot_learning_curves(str(tmp_path / "x.png"), _records(), "loss", stage="vae")
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_fewshot(tmp_path):
+    rng = np.random.default_rng(0)
+    results = {m: {n: list(rng.uniform(0.2, 0.6, 3) + b * np.log2(n / 50)) for n in (50, 100, 200, 400)}
+               for m, b in (("PACMAN", 0.02), ("MIND", 0.05))}
+    results["MIND"][400].append(None)
+    p = plot_fewshot(str(tmp_path / "f.png"), results, "qa_acc_T10", ylabel="QA accuracy")
+    assert iio.imread(p).ndim == 3
