@@ -1,4 +1,12 @@
-"""Training: advantages, rewards, train state, checkpoints and run folders (the stages build on these).
+"""Training: the agent, the seven stages, and what they share.
+
+    agent       AgentConfig / Agent: the models wired together (variants pacman, mind, blindfold)
+    config      TrainConfig and the stage configs; load_config(variant, size, overrides)
+    stage       Stage, make_update: prepare (no grad) -> loss (grad) -> clip + Adam, jitted by the caller
+    perception, vae, imagery, qa, bc, a2c, reinforce   one module per stage (each defines STAGE)
+    episodes    run_episodes: the agent in a batch of houses, one lax.scan (a2c, reinforce, evaluation)
+    loop        run_stage: run folder, frozen models, resume, NaN guard, progress, summary
+    parallel    DataParallel (jax.sharding mesh over the batch axis), initialize_distributed
 
     advantage   gae (reverse lax.scan), td_errors, discounted_returns, MovingAverageBaseline
     rewards     RewardConfig; final_reward r_f, progressive_reward r_p, planned_reward r_m, total_reward
@@ -17,11 +25,18 @@ from mindjax.train.rewards import (
     RewardConfig, answer_probability, final_reward, planned_reward, progressive_reward, total_reward,
 )
 from mindjax.train.runs import RunDir
+from mindjax.train.agent import Agent, AgentConfig, VARIANTS
+from mindjax.train.config import STAGES, TrainConfig, load_config, read_config_file
+from mindjax.train.episodes import Episodes, Trajectory, run_episodes, spawn_episodes
+from mindjax.train.loop import StageOrderError, run_stage
+from mindjax.train.parallel import DataParallel, initialize_distributed
 
 __all__ = [
     "GAMMA", "GAE_LAMBDA", "Advantages", "gae", "td_errors", "discounted_returns", "MovingAverageBaseline",
     "RewardConfig", "final_reward", "progressive_reward", "planned_reward", "answer_probability", "total_reward",
     "TrainState", "Checkpoints", "CheckpointConfigError", "NonFiniteLossError", "check_finite",
     "params_sha256", "config_to_dict", "config_differences",
-    "RunDir",
+    "RunDir", "Agent", "AgentConfig", "VARIANTS", "STAGES", "TrainConfig", "load_config", "read_config_file",
+    "Episodes", "Trajectory", "run_episodes", "spawn_episodes", "run_stage", "StageOrderError",
+    "DataParallel", "initialize_distributed",
 ]

@@ -16,7 +16,7 @@ import dataclasses
 import hashlib
 import json
 import os
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, Sequence
 
 import flax.struct
 import jax
@@ -31,11 +31,13 @@ class TrainState:
     opt_state: Any
     step: jax.Array  # () int32, number of updates applied
     key: jax.Array  # typed PRNG key (jax.random.key)
+    extra: Any = flax.struct.field(default_factory=dict)  # stage state carried between updates (curriculum, baseline)
 
     @classmethod
-    def create(cls, params, optimizer, key) -> "TrainState":
+    def create(cls, params, optimizer, key, extra=None) -> "TrainState":
         """A fresh state: `optimizer` is an optax GradientTransformation."""
-        return cls(params=params, opt_state=optimizer.init(params), step=jnp.int32(0), key=key)
+        return cls(params=params, opt_state=optimizer.init(params), step=jnp.int32(0), key=key,
+                   extra={} if extra is None else extra)
 
 
 # ----------------------------------------------------------------------------- configs as JSON
@@ -201,16 +203,21 @@ class Checkpoints:
     def saved_config(self, step: int) -> dict:
         return self.manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))["config"]
 
-    def check_config(self, step: int) -> None:
+    def check_config(self, step: int, only: Optional[Sequence[str]] = None) -> None:
+        """Raise CheckpointConfigError when the config saved at `step` differs from this one; `only`
+        restricts the comparison to the named (dotted) sub-configs, e.g. ("agent.vae",)."""
         saved = self.saved_config(step)
         diff = config_differences(saved, self.config)
+        if only is not None:
+            diff = [d for d in diff if any(d == o or d.startswith(o + ".") or o.startswith(d + ".") for o in only)]
         if diff:
             raise CheckpointConfigError(os.path.join(self.directory, str(step)), diff,
                                         describe_differences(saved, self.config, diff))
 
-    def restore(self, template: Any, step: int) -> Any:
-        """The state saved at `step`, with the structure, dtypes and shardings of `template`."""
-        self.check_config(step)
+    def restore(self, template: Any, step: int, only: Optional[Sequence[str]] = None) -> Any:
+        """The state saved at `step`, with the structure, dtypes and shardings of `template`
+        (the config is checked first; `only` as in `check_config`)."""
+        self.check_config(step, only)
         restored = self.manager.restore(step, args=ocp.args.Composite(
             state=ocp.args.StandardRestore(_abstract(template))))["state"]
         return _from_savable(restored, template)

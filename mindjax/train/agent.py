@@ -1,0 +1,326 @@
+"""The whole agent: the models wired together, as pure functions over one parameter dict.
+
+    cfg = AgentConfig.create("mind")                 # "pacman" | "mind" | "blindfold"
+    agent = Agent(cfg)
+    params = agent.init(key)                         # {"perception", "vae", "imagery", "question", "navigator", "qa"}
+    carry = agent.initial_carry((B,))
+    carry, out = agent.act(params, key, carry, rgb, q_enc)   # one primitive action per env step
+    logits = agent.answer(params, carry, tokens, token_mask)
+
+Variants share this one code path:
+  pacman     the navigator without the MIND input (EmbodiedQA's PACMAN)
+  mind       the planner reads the imagery model's hidden state h_t; mental images and r_m available
+  blindfold  question only: the navigator and the answerer see no frames (image features are zero)
+
+At each primitive step the agent encodes the frame (perception features, and in MIND mode the
+VAE code m_t), takes a policy step (planner/controller), then steps the imagery model with
+(m_t, a_t): its mixture over m_{t+k} is the imagined consequence of the chosen action, whose
+mean, decoded by the VAE, is the mental image M_t. The planner at step t reads h_t, the imagery
+state before (m_t, a_t). The last `QAConfig.num_frames` frame features are kept in a buffer for
+the answerer (only frames the agent itself saw).
+
+`replay` recomputes the navigator's outputs along a recorded (or expert) action sequence with
+gradients: behaviour cloning and the actor-critic losses both use it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Optional
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from mindjax.models import (
+    VAE, ImageryConfig, ImageryModel, Navigator, NavigatorConfig, PerceptionCNN, PerceptionConfig, QAConfig,
+    QAModel, QuestionConfig, QuestionEncoder, VAEConfig, with_mental_image,
+)
+from mindjax.models import imagery as imagery_lib
+from mindjax.models.navigator import STOP, PolicyCarry, PolicyOutput
+
+VARIANTS = ("pacman", "mind", "blindfold")
+MODEL_NAMES = ("perception", "vae", "imagery", "question", "navigator", "qa")
+
+
+def _bad(field, why, value):
+    raise ValueError(f"AgentConfig.{field}: {why} (got {value!r})")
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    variant: str = "mind"
+    perception: PerceptionConfig = PerceptionConfig()
+    vae: VAEConfig = VAEConfig()
+    imagery: ImageryConfig = ImageryConfig()
+    question: QuestionConfig = QuestionConfig()  # the navigator's question encoder
+    navigator: NavigatorConfig = NavigatorConfig()
+    qa: QAConfig = QAConfig()
+
+    def __post_init__(self):
+        if self.variant not in VARIANTS:
+            _bad("variant", f"must be one of {list(VARIANTS)}", self.variant)
+        p, v, im, q, n, a = self.perception, self.vae, self.imagery, self.question, self.navigator, self.qa
+        checks = [
+            ("vae.image_size", v.image_size, p.image_size, "perception.image_size"),
+            ("imagery.latent_dim", im.latent_dim, v.latent_dim, "vae.latent_dim"),
+            ("navigator.image_dim", n.image_dim, p.feature_dim, "perception.feature_dim"),
+            ("navigator.question_dim", n.question_dim, q.hidden, "question.hidden"),
+            ("navigator.mind_dim", n.mind_dim, im.hidden, "imagery.hidden"),
+            ("qa.image_dim", a.image_dim, p.feature_dim, "perception.feature_dim"),
+            ("navigator.use_mind", n.use_mind, self.variant == "mind", "variant == 'mind'"),
+            ("qa.use_vision", a.use_vision, self.variant != "blindfold", "variant != 'blindfold'"),
+            ("qa.question.vocab_size", a.question.vocab_size, q.vocab_size, "question.vocab_size"),
+        ]
+        for field, got, want, what in checks:
+            if got != want:
+                _bad(field, f"must equal {what} = {want!r}", got)
+
+    @property
+    def image_size(self) -> int:
+        return self.perception.image_size
+
+    @property
+    def uses_mind(self) -> bool:
+        return self.variant == "mind"
+
+    @classmethod
+    def create(cls, variant: str = "mind", *, vocab_size: int = 128, num_answers: int = 172, max_len: int = 16,
+               image_size: int = 64, size: str = "paper") -> "AgentConfig":
+        """Consistent sub-configs for a variant. size="paper": the paper's sizes (VAE latent 128,
+        LSTM 512, 5 gaussians); size="small": narrow layers for tests and quick CPU runs."""
+        if variant not in VARIANTS:
+            _bad("variant", f"must be one of {list(VARIANTS)}", variant)
+        if size not in ("paper", "small"):
+            raise ValueError(f"AgentConfig.create: size must be 'paper' or 'small' (got {size!r})")
+        small = size == "small"
+        feat = 32 if small else 128
+        latent = 32 if small else 128
+        mind_hidden = 64 if small else 512
+        q_hidden = 32 if small else 128
+        per = PerceptionConfig(image_size=image_size, feature_dim=feat,
+                               channels=(8, 16, 16, 32) if small else PerceptionConfig().channels)
+        vae = VAEConfig(image_size=image_size, latent_dim=latent,
+                        channels=(8, 16, 32, 32) if small else VAEConfig().channels)
+        im = ImageryConfig(latent_dim=latent, hidden=mind_hidden)
+        q = QuestionConfig(vocab_size=vocab_size, max_len=max_len, hidden=q_hidden, embed_dim=16 if small else 64,
+                           kind="bow" if variant == "blindfold" else "lstm")
+        nav = NavigatorConfig(image_dim=feat, question_dim=q_hidden, mind_dim=mind_hidden, use_mind=variant == "mind",
+                              hidden=32 if small else 256, input_dim=32 if small else 256,
+                              action_embed_dim=8 if small else 32, controller_hidden=32 if small else 256)
+        qa = QAConfig(question=q, image_dim=feat, hidden=32 if small else 128, num_answers=num_answers,
+                      use_vision=variant != "blindfold")
+        return cls(variant=variant, perception=per, vae=vae, imagery=im, question=q, navigator=nav, qa=qa)
+
+    def with_variant(self, variant: str) -> "AgentConfig":
+        """The same sizes under another variant."""
+        nav = dataclasses.replace(self.navigator, use_mind=variant == "mind")
+        kind = "bow" if variant == "blindfold" else ("lstm" if self.question.kind == "bow" else self.question.kind)
+        q = dataclasses.replace(self.question, kind=kind)
+        qa = dataclasses.replace(self.qa, question=q, use_vision=variant != "blindfold")
+        return dataclasses.replace(self, variant=variant, question=q, navigator=nav, qa=qa)
+
+
+@flax.struct.dataclass
+class AgentCarry:
+    policy: PolicyCarry
+    imagery: Any  # (c, h) of the imagery LSTM
+    frames: jax.Array  # (..., num_frames, F) features of the last frames seen, oldest first
+    frame_mask: jax.Array  # (..., num_frames) bool
+
+
+@flax.struct.dataclass
+class AgentStep:
+    action: jax.Array  # (...,) int32
+    policy: PolicyOutput
+    features: jax.Array  # (..., F) perception features of this step's frame
+    mind: jax.Array  # (..., H) the imagery hidden state the planner read (zeros for pacman / blindfold)
+    code: jax.Array  # (..., D) VAE code m_t of the frame (zeros unless mind)
+    imagined: jax.Array  # (..., D) mean of the imagined m_{t+k} after (m_t, a_t) (zeros unless mind)
+
+
+@flax.struct.dataclass
+class Replay:
+    planner_logits: jax.Array  # (T, ..., 4)
+    controller_logits: jax.Array  # (T, ..., 2)
+    values: jax.Array  # (T, ...)
+
+
+def _push(buffer, mask, x):
+    """Shift a (..., N, F) buffer one slot older and put x (..., F) in the newest slot."""
+    return (jnp.concatenate([buffer[..., 1:, :], x[..., None, :]], axis=-2),
+            jnp.concatenate([mask[..., 1:], jnp.ones(mask.shape[:-1] + (1,), bool)], axis=-1))
+
+
+def _where(cond, a, b):
+    def pick(x, y):
+        c = jnp.reshape(cond, cond.shape + (1,) * (x.ndim - cond.ndim))
+        return jnp.where(c, x, y)
+    return jax.tree.map(pick, a, b)
+
+
+@dataclasses.dataclass(frozen=True)
+class Agent:
+    config: AgentConfig = AgentConfig()
+
+    @property
+    def perception(self) -> PerceptionCNN:
+        return PerceptionCNN(self.config.perception)
+
+    @property
+    def vae(self) -> VAE:
+        return VAE(self.config.vae)
+
+    @property
+    def imagery(self) -> ImageryModel:
+        return ImageryModel(self.config.imagery)
+
+    @property
+    def question(self) -> QuestionEncoder:
+        return QuestionEncoder(self.config.question)
+
+    @property
+    def navigator(self) -> Navigator:
+        return Navigator(self.config.navigator)
+
+    @property
+    def qa(self) -> QAModel:
+        return QAModel(self.config.qa)
+
+    def model(self, name: str):
+        if name not in MODEL_NAMES:
+            raise ValueError(f"Agent.model: unknown model {name!r}; known: {list(MODEL_NAMES)}")
+        return getattr(self, name)
+
+    def init(self, key, names=MODEL_NAMES) -> dict:
+        """Fresh parameters of the named models (typed key; one subkey per model name, so a model's
+        initial parameters do not depend on which others are initialised)."""
+        return {n: self.model(n).init(jax.random.fold_in(key, MODEL_NAMES.index(n))) for n in names}
+
+    # ------------------------------------------------------------------ per frame
+    def features(self, params, rgb):
+        """Perception features (..., F) of frames (..., S, S, 3); zeros for the blindfold agent."""
+        if self.config.variant == "blindfold":
+            return jnp.zeros(rgb.shape[:-3] + (self.config.perception.feature_dim,), jnp.float32)
+        return self.perception.features(params["perception"], rgb)
+
+    def code(self, params, rgb):
+        """The mental representation m_t: the VAE posterior mean (..., D)."""
+        return self.vae.encode(params["vae"], rgb)[0]
+
+    def encode_question(self, params, tokens, token_mask):
+        return self.question.encode(params["question"], tokens, token_mask)
+
+    # ------------------------------------------------------------------ acting
+    def initial_carry(self, batch_shape=()) -> AgentCarry:
+        b = tuple(batch_shape)
+        c = self.config
+        return AgentCarry(policy=self.navigator.initial_carry(b), imagery=self.imagery.initial_carry(b),
+                          frames=jnp.zeros(b + (c.qa.num_frames, c.perception.feature_dim), jnp.float32),
+                          frame_mask=jnp.zeros(b + (c.qa.num_frames,), bool))
+
+    def act(self, params, key, carry: AgentCarry, rgb, question_enc, greedy: bool = False,
+            action: Optional[jax.Array] = None) -> tuple[AgentCarry, AgentStep]:
+        """One primitive step from the frame rgb (..., S, S, 3). `action` (...,) overrides the
+        policy's choice (an expert or scripted navigator driving the same agent)."""
+        c = self.config
+        feats = self.features(params, rgb)
+        frames, fmask = _push(carry.frames, carry.frame_mask, feats)
+        lead = feats.shape[:-1]
+        if c.uses_mind:
+            mind = self.imagery.hidden(carry.imagery)
+            code = self.code(params, rgb)
+        else:
+            mind = jnp.zeros(lead + (c.imagery.hidden,), jnp.float32)
+            code = jnp.zeros(lead + (c.imagery.latent_dim,), jnp.float32)
+        pcarry, pout = self.navigator.policy_step(params["navigator"], key, carry.policy, feats, question_enc,
+                                                  mind if c.uses_mind else None, greedy=greedy)
+        if action is not None:
+            a = jnp.asarray(action, jnp.int32)
+            pcarry = pcarry.replace(action=a)
+            pout = pout.replace(action=a)
+        a = pout.action
+        if c.uses_mind:
+            icarry, mix = self.imagery.step(params["imagery"], carry.imagery, code, a)
+            imagined = imagery_lib.mean(mix)
+        else:
+            icarry, imagined = carry.imagery, jnp.zeros_like(code)
+        new = AgentCarry(policy=pcarry, imagery=icarry, frames=frames, frame_mask=fmask)
+        return new, AgentStep(action=a, policy=pout, features=feats, mind=mind, code=code, imagined=imagined)
+
+    def answer(self, params, carry: AgentCarry, tokens, token_mask):
+        """QA logits (..., A) from the frames in the carry's buffer and the question tokens."""
+        return self.qa.answer(params["qa"], carry.frames, carry.frame_mask, tokens, token_mask)
+
+    def mental_image(self, params, imagined):
+        """Decode imagined codes (..., D) to mental images (..., S, S, 3)."""
+        return self.vae.decode(params["vae"], imagined)
+
+    def answer_with_mental_image(self, params, carry: AgentCarry, imagined, tokens, token_mask):
+        """QA logits for the last 4 frames plus the mental image of `imagined` (the r_m input)."""
+        feat = self.perception.features(params["perception"], self.mental_image(params, imagined))
+        frames, mask = with_mental_image(carry.frames, carry.frame_mask, feat)
+        return self.qa.answer(params["qa"], frames, mask, tokens, token_mask)
+
+    # ------------------------------------------------------------------ replay (losses)
+    def replay(self, nav_params, question_enc, features, minds, actions, planned) -> Replay:
+        """The navigator's outputs along a fixed action sequence, with gradients.
+
+        features (T, B, F), minds (T, B, H), actions (T, B) int, planned (T, B) bool (the planner chose
+        the action at that step; the controller chose to continue otherwise), question_enc (B, Q).
+        Step t mirrors `Navigator.policy_step`: the controller reads the planner state before the
+        step and the previous action; the planner's state advances only where planned."""
+        nav = self.navigator
+        c = nav.config
+        use_mind = self.config.uses_mind
+        B = actions.shape[1:]
+
+        def body(carry, x):
+            pc, prev, started = carry
+            f, m, a, plan = x
+            ctrl = nav.controller_step(nav_params, nav.planner_hidden(pc), f, prev)
+            prev_in = jnp.where(started, prev, c.start_action)
+            new_pc, logits, value = nav.planner_step(nav_params, pc, f, question_enc, prev_in, m if use_mind else None)
+            pc = _where(plan, new_pc, pc)
+            return (pc, a, jnp.ones_like(started)), (logits, ctrl, value)
+
+        init = (nav.initial_planner_carry(B), jnp.full(B, STOP, jnp.int32), jnp.zeros(B, bool))
+        _, (logits, ctrl, values) = jax.lax.scan(body, init, (features, minds, actions, planned))
+        return Replay(logits, ctrl, values)
+
+
+def expert_segments(actions, mask, max_repeats: int):
+    """Planner / controller labels of an expert action sequence (T, B) with validity mask (T, B).
+
+    Returns (planned, asked): `planned` where the planner picks the action (the first step, a
+    change of action, after `max_repeats` repeats, or after a stop); `asked` where the controller
+    is asked (every other valid step after the first whose previous action was not a stop and not
+    yet repeated `max_repeats` times). The controller's label at an asked step is ~planned."""
+    T = actions.shape[0]
+
+    def body(carry, x):
+        prev, reps, started = carry
+        a, m = x
+        forced = (~started) | (prev == STOP) | (reps >= max_repeats)
+        plan = forced | (a != prev)
+        reps = jnp.where(plan, 1, reps + 1)
+        return (a, reps, started | m), (plan & m, (~forced) & m)
+
+    B = actions.shape[1:]
+    init = (jnp.full(B, STOP, jnp.int32), jnp.zeros(B, jnp.int32), jnp.zeros(B, bool))
+    _, (planned, asked) = jax.lax.scan(body, init, (actions.astype(jnp.int32), mask))
+    del T
+    return planned, asked
+
+
+def imagery_states(imagery: ImageryModel, params, codes, actions):
+    """The imagery hidden state the planner reads at each step of a sequence: h_t after
+    (m_0, a_0) .. (m_{t-1}, a_{t-1}) (zeros at t = 0). codes (T, B, D), actions (T, B) -> (T, B, H)."""
+
+    def body(carry, x):
+        h = imagery.hidden(carry)
+        carry, _ = imagery.step(params, carry, *x)
+        return carry, h
+
+    _, hs = jax.lax.scan(body, imagery.initial_carry(actions.shape[1:]), (codes, actions))
+    return hs

@@ -1,0 +1,96 @@
+"""Stage `bc`: behaviour cloning of the planner and controller on expert demonstrations, with
+the paper's distance curriculum.
+
+Curriculum (paper Sec. 4.4, after EmbodiedQA): the agent first imitates the last
+`curriculum_start` (5) actions of each expert path; once that distance is mastered it backs off
+`curriculum_step` (5) more actions, and so on until the full path. *Mastered* means: the
+teacher-forced greedy action accuracy (the fraction of the segment's primitive actions the
+navigator would itself have taken, controller decisions included), averaged over the
+`check_every` updates since the last check, is at least `master_accuracy`. The level is part of
+the checkpointed state and is logged as `curriculum_level` (actions from the target).
+
+A segment longer than `window` actions is trained on a random `window`-long part of it (a static
+shape for every level). The planner is supervised at its steps (cross-entropy with the expert
+action), the controller where it is asked (continue = the expert repeats the action)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from mindjax.models.navigator import STOP
+from mindjax.train.agent import expert_segments, imagery_states
+from mindjax.train.stage import Stage, cross_entropy, gather_steps, masked_mean, n_actions, render_poses
+
+
+def init_extra(ctx):
+    return {"level": jnp.int32(ctx.config.curriculum_start), "acc_sum": jnp.float32(0.0), "acc_count": jnp.int32(0)}
+
+
+def curriculum_update(extra, accuracy, step, config, max_level: int):
+    """Fold one update's accuracy into the window; at every `check_every`-th step, back off
+    `curriculum_step` actions if the window's mean accuracy reaches `master_accuracy`."""
+    s = extra["acc_sum"] + accuracy
+    c = extra["acc_count"] + 1
+    check = (step % config.check_every) == 0
+    mastered = check & (s / jnp.maximum(c, 1) >= config.master_accuracy)
+    level = jnp.where(mastered, jnp.minimum(extra["level"] + config.curriculum_step, max_level), extra["level"])
+    new = {"level": level.astype(jnp.int32), "acc_sum": jnp.where(check, 0.0, s).astype(jnp.float32),
+           "acc_count": jnp.where(check, 0, c).astype(jnp.int32)}
+    return new, mastered
+
+
+def prepare(ctx, params, batch, key, extra):
+    agent, cfg = ctx.agent, ctx.config
+    b = batch["batch"]
+    W = cfg.window
+    n = n_actions(b)
+    seg = jnp.minimum(extra["level"], n)
+    slack = jnp.maximum(seg - W, 0)
+    start = n - seg + jax.random.randint(key, n.shape, 0, slack + 1)
+    poses = gather_steps(b.poses, start, W)
+    actions = gather_steps(b.actions, start, W)
+    t = start[:, None] + jnp.arange(W)[None]
+    mask = (t < n[:, None]) & b.valid[:, None]
+    tm = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731  time-major
+    if agent.config.variant == "blindfold":
+        feats = jnp.zeros(poses.shape[:2] + (agent.config.perception.feature_dim,), jnp.float32)
+        rgb = None
+    else:
+        rgb = render_poses(b.scene, poses, ctx.camera).rgb
+        feats = agent.features(params, rgb)
+    actions, mask, feats = tm(actions), tm(mask), tm(feats)
+    if agent.config.uses_mind:
+        minds = imagery_states(agent.imagery, params["imagery"], tm(agent.code(params, rgb)), actions)
+    else:
+        minds = jnp.zeros(actions.shape + (agent.config.imagery.hidden,), jnp.float32)
+    planned, asked = expert_segments(actions, mask, agent.config.navigator.max_repeats)
+    return {"feats": feats, "minds": minds, "actions": actions, "mask": mask, "planned": planned, "asked": asked,
+            "tokens": b.tokens, "token_mask": b.token_mask}
+
+
+def loss(ctx, params, data, extra, key):
+    agent = ctx.agent
+    q = agent.encode_question(params, data["tokens"], data["token_mask"])
+    rep = agent.replay(params["navigator"], q, data["feats"], data["minds"], data["actions"], data["planned"])
+    a, planned, asked, mask = data["actions"], data["planned"], data["asked"], data["mask"]
+    planner_ce = masked_mean(cross_entropy(rep.planner_logits, a), planned)
+    controller_ce = masked_mean(cross_entropy(rep.controller_logits, (~planned).astype(jnp.int32)), asked)
+    # what the navigator itself would do at each step, given the expert's history
+    prev = jnp.concatenate([jnp.full_like(a[:1], STOP), a[:-1]], 0)
+    keeps = asked & (jnp.argmax(rep.controller_logits, -1) == 1)
+    greedy = jnp.where(keeps, prev, jnp.argmax(rep.planner_logits, -1))
+    acc = masked_mean((greedy == a).astype(jnp.float32), mask)
+    total = planner_ce + controller_ce
+    return total, {"planner_ce": planner_ce, "controller_ce": controller_ce, "action_accuracy": acc,
+                   "planner_accuracy": masked_mean((jnp.argmax(rep.planner_logits, -1) == a).astype(jnp.float32), planned)}
+
+
+def after_update(ctx, extra, metrics, step):
+    new, mastered = curriculum_update(extra, metrics["action_accuracy"], step, ctx.config, ctx.path_length)
+    return new, {"curriculum_level": new["level"], "mastered": mastered.astype(jnp.float32)}
+
+
+STAGE = Stage(name="bc", trains=("navigator", "question"), needs=("perception", "vae", "imagery"), prepare=prepare,
+              loss=loss, key_metric="action_accuracy", frames=lambda ctx: ctx.config.batch_size * ctx.config.window,
+              init_extra=init_extra, after_update=after_update)

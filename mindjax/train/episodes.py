@@ -1,0 +1,173 @@
+"""Episodes of the whole agent in a batch of houses: one `lax.scan` over `env.step` and `Agent.act`.
+
+    traj = run_episodes(agent, env, params, key, episodes, rewards=RewardConfig(), greedy=False)
+
+A batch of B episodes (different houses, questions and spawns) is stepped in lockstep for
+`env.config.max_actions` steps; an episode that has ended stays frozen (its later steps are
+inactive, `traj.active` is False there). The agent's answer is the QA model's, called on the
+frames the agent saw when it stopped (or ran out of actions). The same function drives the
+a2c and reinforce stages (sampling) and evaluation (greedy), and a scripted navigator
+(`driver="expert" | "random" | "forward"`) can take the navigator's place.
+
+Rewards per step (paper Sec. 4.4; each switched by RewardConfig):
+  r_p  progressive: the env's geodesic Dist(s_t) - Dist(s_t+1)
+  r_m  planned (MIND only, at planner steps): P(o* | 4 frames + M_t) - P(o* | 5 frames)
+  r_f  final, at the episode's last step: 1 + lambda_f * max(N_max - n, 0) if the answer is right
+An episode that runs out of actions ends there too (the agent answers then): N_max is part of
+the task, so the last step is terminal for the advantage estimates, never bootstrapped.
+"""
+
+from __future__ import annotations
+
+from typing import Optional
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from mindjax.data.loader import Batch
+from mindjax.models.navigator import STOP
+from mindjax.sim.env import EQAEnv, make_episode
+from mindjax.sim.expert import expert_action
+from mindjax.train.agent import Agent
+from mindjax.train.rewards import RewardConfig, final_reward, planned_reward
+
+DRIVERS = ("agent", "expert", "random", "forward")
+
+
+@flax.struct.dataclass
+class Episodes:
+    """B episodes to run: each a house, a spawn, a target and a question."""
+
+    scene: object  # SceneArrays (B, ...)
+    start_pose: jax.Array  # (B, 3)
+    target_xy: jax.Array  # (B, 2)
+    tokens: jax.Array  # (B, L)
+    token_mask: jax.Array  # (B, L)
+    answer: jax.Array  # (B,)
+    room: jax.Array  # (B,) the target's room index in its house (-1: none)
+    valid: jax.Array  # (B,) bool
+
+
+def spawn_episodes(batch: Batch, level, room=None) -> Episodes:
+    """Episodes from a loader Batch, starting at spawn `level` (B,) int (0 T-10, 1 T-30, 2 T-50).
+    An item whose spawn at that level is missing (its path is too short) is not valid."""
+    level = jnp.asarray(level, jnp.int32)
+    start = jnp.take_along_axis(batch.spawn_pose, level[:, None, None], axis=1)[:, 0]
+    ok = jnp.take_along_axis(batch.spawn_valid, level[:, None], axis=1)[:, 0]
+    room = jnp.full(level.shape, -1, jnp.int32) if room is None else jnp.asarray(room, jnp.int32)
+    return Episodes(scene=batch.scene, start_pose=start, target_xy=batch.target_pose[:, :2], tokens=batch.tokens,
+                    token_mask=batch.token_mask, answer=batch.answer, room=room, valid=batch.valid & ok)
+
+
+def sample_levels(key, batch: Batch, allowed: tuple[int, ...]):
+    """A spawn level per item, uniform among the `allowed` levels valid for it (the first allowed
+    level when none is)."""
+    allowed_mask = jnp.zeros(3, bool).at[jnp.asarray(allowed)].set(True)
+    ok = batch.spawn_valid & allowed_mask[None]
+    g = jax.random.gumbel(key, ok.shape)
+    pick = jnp.argmax(jnp.where(ok, g, -jnp.inf), axis=1)
+    return jnp.where(jnp.any(ok, 1), pick, allowed[0]).astype(jnp.int32)
+
+
+@flax.struct.dataclass
+class Trajectory:
+    features: jax.Array  # (T, B, F) perception features of the frame seen at step t
+    minds: jax.Array  # (T, B, H) imagery hidden state the planner read
+    actions: jax.Array  # (T, B) int32
+    planned: jax.Array  # (T, B) bool: the planner chose the action
+    asked: jax.Array  # (T, B) bool: the controller was asked (and its decision taken)
+    active: jax.Array  # (T, B) bool: the episode was running at step t
+    done: jax.Array  # (T, B) bool: the episode ended with this step
+    r_p: jax.Array  # (T, B)
+    r_m: jax.Array  # (T, B)
+    r_f: jax.Array  # (T, B): the final reward, at the last step
+    values: jax.Array  # (T, B) the critic's value during the rollout
+    poses: jax.Array  # (T + 1, B, 3)
+    dist: jax.Array  # (T + 1, B) geodesic distance to the target
+    imagined: jax.Array  # (T, B, D) imagined codes (zeros unless MIND)
+    final_logits: jax.Array  # (B, A) the answer
+    n_actions: jax.Array  # (B,) actions taken
+    stopped: jax.Array  # (B,) bool: ended by the agent's own stop
+    correct: jax.Array  # (B,) bool
+    rgb: Optional[jax.Array] = None  # (T, B, S, S, 3) when recorded
+
+    @property
+    def rewards(self) -> jax.Array:
+        return self.r_p + self.r_m + self.r_f
+
+
+def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episodes,
+                 rewards: RewardConfig = RewardConfig(), greedy: bool = False, driver: str = "agent",
+                 record_frames: bool = False, p_stop: float = 0.05) -> Trajectory:
+    """Roll out B episodes for env.config.max_actions steps (see the module docstring)."""
+    if driver not in DRIVERS:
+        raise ValueError(f"run_episodes: driver must be one of {list(DRIVERS)} (got {driver!r})")
+    T = env.config.max_actions
+    B = episodes.start_pose.shape[0]
+    planned_on = rewards.use_planned and agent.config.uses_mind and driver == "agent"
+    physics = env.config.physics
+
+    k_reset, k_run = jax.random.split(key)
+    ep = jax.vmap(make_episode)(episodes.scene, episodes.start_pose, episodes.target_xy)
+    state = jax.vmap(env.reset)(jax.random.split(k_reset, B), episodes.scene, ep)
+    q = agent.encode_question(params, episodes.tokens, episodes.token_mask)
+    A = agent.config.qa.num_answers
+
+    def body(carry, k):
+        st, ac, final_logits = carry
+        k_act, k_drv = jax.random.split(k)
+        active = ~st.done
+        scripted = None
+        if driver == "expert":
+            scripted = jax.vmap(lambda s, t, p: expert_action(s, t, p, physics))(st.scene, st.target, st.pose)
+        elif driver == "random":
+            k1, k2 = jax.random.split(k_drv)
+            scripted = jnp.where(jax.random.uniform(k1, (B,)) < p_stop, STOP, jax.random.randint(k2, (B,), 0, 3))
+        elif driver == "forward":
+            scripted = jnp.zeros((B,), jnp.int32)
+        ac, out = agent.act(params, k_act, ac, st.obs.rgb, q, greedy=greedy, action=scripted)
+        logits = agent.answer(params, ac, episodes.tokens, episodes.token_mask)
+        if planned_on:
+            with_m = agent.answer_with_mental_image(params, ac, out.imagined, episodes.tokens, episodes.token_mask)
+            r_m = jnp.where(out.policy.planned & active, planned_reward(with_m, logits, episodes.answer, rewards), 0.0)
+        else:
+            r_m = jnp.zeros((B,), jnp.float32)
+        nxt = jax.vmap(env.step)(st, out.action)
+        done = nxt.done & active
+        r_p = jnp.where(active, nxt.reward, 0.0) if rewards.use_progressive else jnp.zeros((B,), jnp.float32)
+        final_logits = jnp.where(done[:, None], logits, final_logits)
+        rec = dict(features=out.features, minds=out.mind, actions=out.action, planned=out.policy.planned & active,
+                   asked=(~out.policy.forced) & active, active=active, done=done, r_p=r_p, r_m=r_m,
+                   values=out.policy.value, poses=nxt.pose, dist=nxt.info["dist_to_target"], imagined=out.imagined,
+                   stopped=nxt.info["terminated"] & active, steps=nxt.info["steps"])
+        if record_frames:
+            rec["rgb"] = st.obs.rgb
+        return (nxt, ac, final_logits), rec
+
+    init = (state, agent.initial_carry((B,)), jnp.zeros((B, A), jnp.float32))
+    (_, _, final_logits), rec = jax.lax.scan(body, init, jax.random.split(k_run, T))
+    n = jnp.max(jnp.where(rec["active"], rec["steps"], 0), axis=0)
+    stopped = jnp.any(rec["stopped"], axis=0)
+    correct = jnp.argmax(final_logits, -1) == episodes.answer
+    r_f = jnp.where(rec["done"], final_reward(correct, n, rewards)[None], 0.0)
+    return Trajectory(
+        features=rec["features"], minds=rec["minds"], actions=rec["actions"], planned=rec["planned"],
+        asked=rec["asked"], active=rec["active"], done=rec["done"], r_p=rec["r_p"], r_m=rec["r_m"], r_f=r_f,
+        values=rec["values"], poses=jnp.concatenate([state.pose[None], rec["poses"]], 0),
+        dist=jnp.concatenate([state.info["dist_to_target"][None], rec["dist"]], 0), imagined=rec["imagined"],
+        final_logits=final_logits, n_actions=n, stopped=stopped, correct=correct, rgb=rec.get("rgb"))
+
+
+def episode_summary(traj: Trajectory, valid) -> dict:
+    """Batch means of what an RL stage logs: rewards per episode, answer accuracy, length, stop
+    rate, d_T and d_delta (over `valid` episodes)."""
+    w = jnp.asarray(valid, jnp.float32)
+    mean = lambda x: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # noqa: E731
+    idx = traj.n_actions
+    d_T = jnp.take_along_axis(traj.dist, idx[None], 0)[0]
+    return {"return": mean(jnp.sum(traj.rewards, 0)), "r_f": mean(jnp.sum(traj.r_f, 0)),
+            "r_p": mean(jnp.sum(traj.r_p, 0)), "r_m": mean(jnp.sum(traj.r_m, 0)),
+            "answer_accuracy": mean(traj.correct.astype(jnp.float32)), "episode_length": mean(idx.astype(jnp.float32)),
+            "stop_rate": mean(traj.stopped.astype(jnp.float32)), "d_T": mean(d_T), "d_delta": mean(traj.dist[0] - d_T)}
+

@@ -1,0 +1,264 @@
+"""Running a stage: run folder, data, frozen models, the jitted update in a Python loop,
+checkpoints, resume, the NaN guard, progress and the summary.
+
+    run_stage("vae", data="data/tiny", run="runs/r1", config=load_config("mind"), seed=0)
+
+- The run folder (`mindjax.train.runs.RunDir`) holds config.json = the agent config and the
+  dataset's fingerprint; a folder written for another agent or dataset is refused, naming the
+  field. Each stage checkpoints into `checkpoints/<stage>/` with its own config (the agent, the
+  stage's fields but its step budget and logging cadence, the seed); a resume under a different
+  stage config is refused the same way.
+- Frozen models come from the finished stages of this run, or of `init_from` (another run
+  folder, e.g. a shared pretraining run); their configs are checked model by model.
+- The batch of update s is a function of (seed, s) and the update's randomness of the state, so
+  a run killed at any point and started again continues from its last checkpoint and ends with
+  the same parameters, bit for bit (on one CPU).
+- Every update's losses are checked; a NaN or inf raises NonFiniteLossError (naming the step
+  and the loss term) before anything is saved, so the last checkpoint stays the last good one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import os
+import sys
+import time
+from typing import Any, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mindjax.data.loader import Loader
+from mindjax.data.storage import MANIFEST, Dataset, load_dataset
+from mindjax.models.perception import box_classes
+from mindjax.scenes.house import generate_house
+from mindjax.sim.camera import CameraConfig
+from mindjax.train import a2c, bc, imagery, perception, qa, reinforce, vae
+from mindjax.train.agent import Agent, AgentConfig
+from mindjax.train.checkpoint import (
+    Checkpoints, CheckpointConfigError, TrainState, check_finite, config_to_dict,
+)
+from mindjax.train.config import STAGES, TrainConfig
+from mindjax.train.parallel import DataParallel
+from mindjax.train.runs import RunDir
+from mindjax.train.stage import Stage, StageContext, make_update
+
+STAGE_DEFS: dict[str, Stage] = {s.name: s for s in (perception.STAGE, vae.STAGE, imagery.STAGE, qa.STAGE, bc.STAGE,
+                                                    a2c.STAGE, reinforce.STAGE)}
+assert tuple(STAGE_DEFS) == STAGES
+# which stage's final parameters stand for a model, latest first
+PRODUCERS = {"perception": ("perception",), "vae": ("vae",), "imagery": ("imagery",), "qa": ("qa",),
+             "navigator": ("a2c", "reinforce", "bc"), "question": ("a2c", "reinforce", "bc")}
+# fields of a stage config that do not change what a checkpoint holds
+_CADENCE = ("steps", "log_every", "checkpoint_every")
+
+
+class StageOrderError(RuntimeError):
+    """A stage needs parameters of a stage that has not finished (in this run or --from)."""
+
+
+def dataset_fingerprint(ds: Dataset) -> str:
+    with open(os.path.join(ds.path, MANIFEST), "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
+
+
+def run_config(cfg: TrainConfig, ds: Dataset) -> dict:
+    return {"agent": config_to_dict(cfg.agent), "dataset": {"fingerprint": dataset_fingerprint(ds),
+                                                             "preset": ds.config.preset}}
+
+
+def stage_checkpoint_config(cfg: TrainConfig, stage: str, seed: int, init_from: Optional[str]) -> dict:
+    s = config_to_dict(cfg.stage(stage))
+    for f in _CADENCE:
+        s.pop(f, None)
+    return {"agent": config_to_dict(cfg.agent), "stage": s, "seed": int(seed)}
+
+
+def camera_for(agent_cfg: AgentConfig) -> CameraConfig:
+    s = agent_cfg.image_size
+    return CameraConfig(width=s, height=s)
+
+
+# ----------------------------------------------------------------------------- data
+
+class StageData:
+    """The train split as fixed-shape batches; the batch of update `step` depends only on
+    (seed, step): epoch e = step // len(loader) is a permutation drawn from fold_in(key, e)."""
+
+    def __init__(self, ds: Dataset, batch_size: int, seed: int, box_class: bool = False, split: str = "train"):
+        self.loader = Loader(ds, split, batch_size)
+        self.key = jax.random.fold_in(jax.random.key(seed), 7)
+        self._order = (None, None)
+        self.box_class = None
+        if box_class:
+            sp = ds[split]
+            mb = sp.scenes["box_center"].shape[1]
+            hc = ds.config.house_config
+            self.box_class = np.stack([box_classes(generate_house(int(s), hc), mb) for s in sp.house_seed])
+            self.house = sp.questions["house"]
+
+    def batch_at(self, step: int) -> dict:
+        n = len(self.loader)
+        epoch, i = divmod(int(step), n)
+        if self._order[0] != epoch:
+            self._order = (epoch, self.loader.order(jax.random.fold_in(self.key, epoch)))
+        order, b = self._order[1], self.loader.batch_size
+        idx = order[i * b:(i + 1) * b]
+        valid = np.ones(len(idx), bool)
+        if len(idx) < b:
+            valid = np.r_[valid, np.zeros(b - len(idx), bool)]
+            idx = np.r_[idx, np.resize(order, b - len(idx))]
+        out = {"batch": self.loader.batch(idx, valid)}
+        if self.box_class is not None:
+            out["box_class"] = jnp.asarray(self.box_class[self.house[idx]])
+        return out
+
+
+# ----------------------------------------------------------------------------- parameters
+
+def template_state(stage: Stage, ctx: StageContext, key) -> TrainState:
+    from mindjax.train.stage import make_optimizer
+
+    params = ctx.agent.init(key, stage.trains)
+    return TrainState.create(params, make_optimizer(ctx.config), key, extra=stage.init_extra(ctx))
+
+
+def _finished(run_path: str, stage: str) -> bool:
+    if not os.path.isfile(os.path.join(run_path, "summary.json")):
+        return False
+    return stage in RunDir(run_path, {}, True).read_summary()
+
+
+def load_stage_params(run_paths: list[str], stage: str, cfg: TrainConfig, camera: CameraConfig, models) -> dict:
+    """The final parameters of `models` trained by `stage`, from the first run folder in
+    `run_paths` where that stage has finished; configs compared model by model."""
+    for path in run_paths:
+        if not path or not _finished(path, stage):
+            continue
+        st = STAGE_DEFS[stage]
+        ctx = StageContext(Agent(cfg.agent), cfg.stage(stage), camera)
+        template = template_state(st, ctx, jax.random.key(0))
+        ck = Checkpoints(os.path.join(path, "checkpoints", stage), {"agent": config_to_dict(cfg.agent)})
+        try:
+            step = ck.latest_step()
+            if step is None:
+                continue
+            state = ck.restore(template, step, only=tuple(f"agent.{m}" for m in models))
+        finally:
+            ck.close()
+        return {m: state.params[m] for m in models}
+    return {}
+
+
+def frozen_params(stage: Stage, cfg: TrainConfig, camera, run_path: str, init_from: Optional[str]) -> dict:
+    paths = [run_path] + ([os.path.abspath(init_from)] if init_from else [])
+    out = {}
+    for m in stage.needed(cfg.agent.variant):
+        got = {}
+        for producer in PRODUCERS[m]:
+            got = load_stage_params(paths, producer, cfg, camera, (m,))
+            if got:
+                break
+        if not got:
+            where = " or ".join(repr(p) for p in paths)
+            raise StageOrderError(f"stage {stage.name!r} needs the {m!r} parameters of a finished "
+                                  f"{' / '.join(PRODUCERS[m])} stage in {where}: run "
+                                  f"`mindjax train {PRODUCERS[m][-1]}` there first (or pass --from RUN_DIR)")
+        out.update(got)
+    return out
+
+
+# ----------------------------------------------------------------------------- the loop
+
+def _progress(total, initial, desc, quiet):
+    if quiet:
+        return None
+    from tqdm.auto import tqdm
+    return tqdm(total=total, initial=initial, desc=desc, unit="upd", dynamic_ncols=True, file=sys.stderr)
+
+
+def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfig, seed: int = 0,
+              steps: Optional[int] = None, quiet: bool = False, init_from: Optional[str] = None,
+              devices=None) -> dict:
+    """Train one stage to `steps` updates (default: the stage config's), resuming the run's
+    checkpoint of that stage when there is one. Returns the stage's summary entry."""
+    if stage_name not in STAGE_DEFS:
+        raise ValueError(f"unknown stage {stage_name!r}; stages: {list(STAGES)}")
+    stage = STAGE_DEFS[stage_name]
+    if steps is not None:
+        config = dataclasses.replace(config, **{stage_name: dataclasses.replace(config.stage(stage_name), steps=steps)})
+    scfg = config.stage(stage_name)
+    ds = data if isinstance(data, Dataset) else load_dataset(data)
+    rd = RunDir.open(run, run_config(config, ds))
+    camera = camera_for(config.agent)
+    agent = Agent(config.agent)
+    ctx = StageContext(agent, scfg, camera, path_length=int(ds.config.max_actions))
+    dp = DataParallel(devices)
+    dp.check_batch_size(scfg.batch_size, f"{type(scfg).__name__}.batch_size")
+
+    frozen = dp.replicate(frozen_params(stage, config, camera, rd.path, init_from))
+    key = jax.random.key(seed)
+    state = template_state(stage, ctx, jax.random.fold_in(key, 1))
+    if stage.init_from:
+        start = load_stage_params([rd.path] + ([os.path.abspath(init_from)] if init_from else []), stage.init_from,
+                                  config, camera, stage.trains)
+        if not start:
+            raise StageOrderError(f"stage {stage_name!r} starts from the {stage.init_from!r} stage's parameters: "
+                                  f"run `mindjax train {stage.init_from}` in {rd.path!r} first (or pass --from RUN_DIR)")
+        state = TrainState.create(start, make_update(stage, ctx)[1], state.key, extra=state.extra)
+    ck = Checkpoints(os.path.join(rd.checkpoint_dir, stage_name), stage_checkpoint_config(config, stage_name, seed, init_from),
+                     max_to_keep=2)
+    try:
+        state, step0 = ck.restore_latest(state)
+        step0 = int(step0 or 0)
+        rd.truncate_metrics(step0 if step0 else None, stage_name)
+        state = dp.replicate(state)
+        update_fn, _ = make_update(stage, ctx)
+        update = dp.jit(update_fn, donate_argnums=(0,))
+        batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes)
+        bar = _progress(scfg.steps, step0, f"{stage_name}", quiet)
+        frames_per_update = stage.frames(ctx)
+        last = {}
+        t_log, n_log = time.monotonic(), 0
+        t_start = time.monotonic()
+        for step in range(step0, scfg.steps):
+            state, metrics = update(state, frozen, dp.shard(batches.batch_at(step)))
+            metrics = jax.device_get(metrics)
+            losses = {k: v for k, v in metrics.items() if "loss" in k or k in ("recon", "kl", "nll", "ce", "rgb",
+                                                                              "depth", "semantic")}
+            check_finite(losses, step + 1)
+            n_log += 1
+            done = step + 1
+            last = metrics
+            if done % scfg.log_every == 0 or done == scfg.steps:
+                dt = time.monotonic() - t_log
+                rec = {k: v for k, v in metrics.items()}
+                rec["frames_per_s"] = frames_per_update * n_log / max(dt, 1e-9)
+                rec["updates_per_s"] = n_log / max(dt, 1e-9)
+                rd.log(done, rec, stage_name)
+                t_log, n_log = time.monotonic(), 0
+                if bar is not None:
+                    bar.set_postfix({stage.key_metric: f"{float(metrics[stage.key_metric]):.4g}"}, refresh=False)
+            if done % scfg.checkpoint_every == 0 or done == scfg.steps:
+                ck.save(state, step=done)
+            if bar is not None:
+                bar.update(1)
+        if bar is not None:
+            bar.close()
+        if step0 >= scfg.steps and not last:  # already finished: report the checkpoint as it is
+            last = {r_k: v for r_k, v in (rd.read_metrics(stage_name) or [{}])[-1].items()
+                    if r_k not in ("step", "stage")}
+        final = {k: v for k, v in last.items() if np.ndim(v) == 0}
+        extra = {"curriculum_level": final["curriculum_level"]} if "curriculum_level" in final else {}
+        entry = rd.write_summary(stage_name, scfg.steps, final, jax.device_get(state.params),
+                                 wall_time_s=time.monotonic() - t_start, seed=seed, devices=dp.size,
+                                 init_from=init_from, **extra)
+    finally:
+        ck.close()
+    return entry
+
+
+__all__ = ["run_stage", "STAGE_DEFS", "StageData", "StageOrderError", "CheckpointConfigError", "load_stage_params",
+           "frozen_params", "dataset_fingerprint"]
