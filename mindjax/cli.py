@@ -11,6 +11,17 @@
 
     mindjax data stats DIR [--json]
         counts, answer entropy, blindfold accuracy, expert path lengths, drops.
+
+    mindjax train STAGE --data DIR --run RUN_DIR [--steps N] [--seed S] [--config FILE.json]
+                  [--variant pacman|mind|blindfold] [--size paper|small] [--from RUN_DIR] [--quiet]
+        one training stage (perception, vae, imagery, qa, bc, a2c, reinforce) into a run folder;
+        the same command again resumes it from its last checkpoint.
+
+    mindjax eval --run RUN_DIR [--split test] [--stage a2c|reinforce|bc] [--driver agent|expert|random|forward]
+        EQA metrics at T-10/30/50 as JSON and a Markdown table, in RUN_DIR/eval/.
+
+    mindjax quickstart [--out DIR]
+        the whole pipeline on the tiny preset: data, every stage, evaluation and a report.
 """
 
 from __future__ import annotations
@@ -131,6 +142,61 @@ def cmd_data_stats(args) -> int:
     return 0
 
 
+def _train_config(args):
+    from mindjax.train.agent import AgentConfig
+    from mindjax.train.checkpoint import config_from_dict
+    from mindjax.train.config import load_config, read_config_file
+
+    overrides = read_config_file(args.config) if args.config else {}
+    cfg = load_config(args.variant or "mind", args.size or "paper", overrides)
+    run_cfg = os.path.join(args.run, "config.json")
+    explicit = args.variant or args.size or any(str(k).startswith("agent") for k in overrides)
+    if not explicit and os.path.isfile(run_cfg):
+        import dataclasses
+
+        with open(run_cfg) as f:  # an existing run keeps its agent unless the command names one
+            cfg = dataclasses.replace(cfg, agent=config_from_dict(AgentConfig, json.load(f)["agent"]))
+    return cfg
+
+
+def cmd_train(args) -> int:
+    from mindjax.train.loop import run_stage
+    from mindjax.train.parallel import initialize_distributed
+
+    initialize_distributed()
+    cfg = _train_config(args)
+    entry = run_stage(args.stage, args.data, args.run, cfg, seed=args.seed, steps=args.steps, quiet=args.quiet,
+                      init_from=args.init_from)
+    print(json.dumps({"stage": args.stage, "run": os.path.abspath(args.run), **{k: entry[k] for k in (
+        "final_step", "final_losses", "wall_time_s", "params_sha256")}}, sort_keys=True))
+    return 0
+
+
+def cmd_eval(args) -> int:
+    from mindjax.data import load_dataset
+    from mindjax.eval.evaluate import evaluate, load_agent, write_eval
+
+    agent, params, info = load_agent(args.run, args.stage)
+    data = args.data or info["data"]
+    if not data:
+        raise ValueError(f"{args.run!r} does not record its dataset; pass --data DIR")
+    result = evaluate(agent, params, load_dataset(data), split=args.split, max_actions=args.max_actions,
+                      batch_size=args.batch_size, seed=args.seed, driver=args.driver, progress=not args.quiet,
+                      limit=args.limit)
+    result.update(run=os.path.abspath(args.run), nav_stage=info["nav_stage"], variant=info["variant"])
+    paths = write_eval(args.run, result)
+    print(json.dumps({"json": paths[0], "markdown": paths[1], "all": result["aggregate"]["all"]}, sort_keys=True))
+    return 0
+
+
+def cmd_quickstart(args) -> int:
+    from mindjax.quickstart import quickstart
+
+    report = quickstart(args.out, explicit=args.out is not None, quiet=args.quiet)
+    print(json.dumps(report, sort_keys=True))
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="mindjax", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -156,20 +222,56 @@ def main(argv=None) -> int:
     st.add_argument("dir")
     st.add_argument("--json", action="store_true", help="one JSON object on stdout")
     st.set_defaults(func=cmd_data_stats)
+    from mindjax.train.config import STAGES
+
+    tr = sub.add_parser("train", help="run (or resume) one training stage in a run folder")
+    tr.add_argument("stage", choices=list(STAGES))
+    tr.add_argument("--data", required=True, help="dataset folder (mindjax data generate)")
+    tr.add_argument("--run", required=True, help="run folder: created, or resumed when it holds this run")
+    tr.add_argument("--steps", type=int, default=None, help="updates (default: the stage config's)")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--config", default=None, help="JSON file of overrides, e.g. {\"bc.lr\": 1e-3, \"agent.size\": \"small\"}")
+    tr.add_argument("--variant", default=None, choices=["pacman", "mind", "blindfold"], help="default: the run's, else mind")
+    tr.add_argument("--size", default=None, choices=["paper", "small"], help="model sizes (default: the run's, else paper)")
+    tr.add_argument("--from", dest="init_from", default=None, help="run folder to take finished earlier stages from")
+    tr.add_argument("--quiet", action="store_true", help="no progress bar (metrics still go to metrics.jsonl)")
+    tr.set_defaults(func=cmd_train)
+    ev = sub.add_parser("eval", help="EQA metrics of a trained run at T-10/30/50")
+    ev.add_argument("--run", required=True)
+    ev.add_argument("--split", default="test", choices=["train", "val", "test"])
+    ev.add_argument("--stage", default=None, choices=["a2c", "reinforce", "bc"], help="navigator (default: the last finished)")
+    ev.add_argument("--driver", default="agent", choices=["agent", "expert", "random", "forward"])
+    ev.add_argument("--data", default=None, help="dataset folder (default: the one the run trained on)")
+    ev.add_argument("--max-actions", type=int, default=100)
+    ev.add_argument("--batch-size", type=int, default=16)
+    ev.add_argument("--limit", type=int, default=None, help="only the first N questions")
+    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--quiet", action="store_true")
+    ev.set_defaults(func=cmd_eval)
+    qs = sub.add_parser("quickstart", help="data, every stage, evaluation and a report on the tiny preset")
+    qs.add_argument("--out", default=None, help="folder (default: a fresh runs/quickstart[-N])")
+    qs.add_argument("--quiet", action="store_true")
+    qs.set_defaults(func=cmd_quickstart)
     args = parser.parse_args(argv)
     if getattr(args, "seed", 0) < 0:
         parser.error("--seed must be >= 0")
-    if getattr(args, "steps", 1) <= 0:
+    if (getattr(args, "steps", 1) or 1) <= 0:
         parser.error("--steps must be positive")
     if getattr(args, "resolution", 1) <= 0:
         parser.error("--resolution must be positive")
     if getattr(args, "workers", 1) <= 0:
         parser.error("--workers must be positive")
     enable_compilation_cache()
+    from mindjax.train.checkpoint import NonFiniteLossError
+    from mindjax.train.loop import StageOrderError
+
     try:
         return args.func(args)
-    except (FileExistsError, ValueError) as e:
-        # DatasetError is a ValueError: its message names the damaged file
+    except NonFiniteLossError as e:
+        print(f"mindjax {args.command}: error: {e}", file=sys.stderr)
+        return 3
+    except (FileExistsError, ValueError, StageOrderError) as e:
+        # DatasetError and CheckpointConfigError are ValueErrors: their messages name the file / field
         print(f"mindjax {args.command}: error: {e}", file=sys.stderr)
         return 2
 

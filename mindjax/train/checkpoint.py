@@ -60,6 +60,25 @@ def config_to_dict(config: Any) -> dict:
     raise TypeError(f"config_to_dict: cannot store a {type(config).__name__} ({config!r}) as JSON")
 
 
+def config_from_dict(cls, d: Mapping) -> Any:
+    """The inverse of `config_to_dict` for a dataclass type `cls` (nested dataclasses and tuples
+    rebuilt from their field types)."""
+    import typing
+
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue
+        v, t = d[f.name], hints.get(f.name)
+        if dataclasses.is_dataclass(t) and isinstance(v, Mapping):
+            v = config_from_dict(t, v)
+        elif isinstance(v, list):
+            v = tuple(v)
+        kwargs[f.name] = v
+    return cls(**kwargs)
+
+
 def _normalised(config: Any) -> Any:
     return json.loads(json.dumps(config_to_dict(config), sort_keys=True))
 

@@ -254,7 +254,8 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         extra = {"curriculum_level": final["curriculum_level"]} if "curriculum_level" in final else {}
         entry = rd.write_summary(stage_name, scfg.steps, final, jax.device_get(state.params),
                                  wall_time_s=time.monotonic() - t_start, seed=seed, devices=dp.size,
-                                 init_from=init_from, **extra)
+                                 init_from=init_from, data=os.path.abspath(ds.path), variant=config.agent.variant,
+                                 **extra)
     finally:
         ck.close()
     return entry

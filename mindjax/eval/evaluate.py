@@ -1,0 +1,167 @@
+"""Evaluation: the agent (or a scripted navigator) from every question's T-10/30/50 spawns.
+
+    result = evaluate(agent, params, dataset, split="test", max_actions=100)
+    result["aggregate"]["T-10"]["d_delta"], result["episodes"][...]
+
+One jitted function runs a batch of episodes and returns their metrics (`evaluate_batch`):
+greedy actions, the QA model called once, when the agent stops (or runs out of actions), on
+the frames the agent itself saw. An episode whose spawn is missing (the expert path is too short
+for that level) is invalid: counted as `n_invalid`, never averaged in.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mindjax.data.expert import SPAWN_LEVELS
+from mindjax.data.loader import Loader
+from mindjax.data.storage import Dataset
+from mindjax.eval.metrics import METRIC_NAMES, aggregate, episode_metrics, in_room
+from mindjax.sim.camera import CameraConfig
+from mindjax.sim.env import EnvConfig, EQAEnv
+from mindjax.train.agent import Agent
+from mindjax.train.episodes import run_episodes, spawn_episodes
+from mindjax.train.rewards import RewardConfig
+
+EVAL_MAX_ACTIONS = 100  # EmbodiedQA's evaluation budget
+
+
+@functools.partial(jax.jit, static_argnames=("agent", "env", "driver", "record"))
+def evaluate_batch(agent: Agent, env: EQAEnv, params, key, batch, room, level, driver: str = "agent",
+                   record: bool = False):
+    """Metrics (`mindjax.eval.metrics.METRIC_NAMES`, each (B,)) of one batch of episodes from
+    spawn `level` (B,), plus `valid` and, with `record`, the trajectory."""
+    eps = spawn_episodes(batch, level, room)
+    traj = run_episodes(agent, env, params, key, eps, rewards=RewardConfig(use_planned=False), greedy=True,
+                        driver=driver, record_frames=record)
+    xy = jnp.swapaxes(traj.poses[..., :2], 0, 1)  # (B, T + 1, 2)
+    inside = jax.vmap(in_room)(eps.scene.room_rect, eps.room, xy)
+    m = episode_metrics(jnp.swapaxes(traj.dist, 0, 1), traj.n_actions, traj.stopped, inside, traj.final_logits,
+                        eps.answer)
+    out = {"metrics": m, "valid": eps.valid}
+    if record:
+        out["trajectory"] = traj
+    return out
+
+
+def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_actions: int = EVAL_MAX_ACTIONS,
+             batch_size: int = 16, seed: int = 0, driver: str = "agent", levels=(0, 1, 2), progress: bool = False,
+             limit: int | None = None) -> dict:
+    """Every question of `split` from each spawn level in `levels`: per-episode metrics and the
+    aggregates of `mindjax.eval.metrics.aggregate` (plain means over valid episodes)."""
+    s = agent.config.image_size
+    env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=max_actions))
+    loader = Loader(dataset, split, batch_size)
+    idx_all = loader.indices if limit is None else loader.indices[:limit]
+    rooms = dataset[split].questions["room"]
+    per, lev, val, qidx = {k: [] for k in METRIC_NAMES}, [], [], []
+    chunks = [idx_all[i:i + batch_size] for i in range(0, len(idx_all), batch_size)]
+    work = [(lv, c) for lv in levels for c in chunks]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(work), desc=f"eval {split}", unit="batch")
+    key = jax.random.key(seed)
+    for i, (lv, idx) in enumerate(work):
+        n = len(idx)
+        pad = np.r_[idx, np.resize(idx, batch_size - n)].astype(np.int32)
+        valid = np.r_[np.ones(n, bool), np.zeros(batch_size - n, bool)]
+        batch = loader.batch(pad, valid)
+        out = evaluate_batch(agent, env, params, jax.random.fold_in(key, i), batch, jnp.asarray(rooms[pad]),
+                             jnp.full((batch_size,), lv, jnp.int32), driver=driver)
+        out = jax.device_get(out)
+        for k in METRIC_NAMES:
+            per[k].append(np.asarray(out["metrics"][k])[:n])
+        val.append(np.asarray(out["valid"])[:n])
+        lev.append(np.full(n, lv, np.int32))
+        qidx.append(idx)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    per = {k: np.concatenate(v) if v else np.zeros(0, np.float32) for k, v in per.items()}
+    level = np.concatenate(lev) if lev else np.zeros(0, np.int32)
+    valid = np.concatenate(val) if val else np.zeros(0, bool)
+    question = np.concatenate(qidx) if qidx else np.zeros(0, np.int32)
+    episodes = [{"question": int(q), "level": SPAWN_LEVELS[int(lv)], "valid": bool(v),
+                 **{k: float(per[k][j]) for k in METRIC_NAMES}}
+                for j, (q, lv, v) in enumerate(zip(question, level, valid))]
+    return {"split": split, "driver": driver, "max_actions": max_actions, "aggregate": aggregate(per, level, valid),
+            "episodes": episodes}
+
+
+NAV_STAGES = ("a2c", "reinforce", "bc")
+
+
+def load_agent(run: str, nav_stage: str | None = None) -> tuple[Agent, dict, dict]:
+    """(agent, params, info) of a run folder: every model the variant uses, each from the stage that
+    trained it (in this run, or in the run it took pretrained models from). The navigator comes from
+    `nav_stage`, or the last of a2c / reinforce / bc that finished. info: {"nav_stage", "data", "variant"}."""
+    import json
+    import os
+
+    from mindjax.train.agent import AgentConfig
+    from mindjax.train.checkpoint import config_from_dict
+    from mindjax.train.config import TrainConfig
+    from mindjax.train.loop import PRODUCERS, camera_for, load_stage_params
+
+    cfg_path = os.path.join(run, "config.json")
+    if not os.path.isfile(cfg_path):
+        raise ValueError(f"{run!r} is not a run folder (no config.json)")
+    with open(cfg_path) as f:
+        agent_cfg = config_from_dict(AgentConfig, json.load(f)["agent"])
+    summary_path = os.path.join(run, "summary.json")
+    summary = json.load(open(summary_path)) if os.path.isfile(summary_path) else {}
+    cfg = TrainConfig(agent=agent_cfg)
+    camera = camera_for(agent_cfg)
+    roots = [os.path.abspath(run)] + sorted({e["init_from"] for e in summary.values() if e.get("init_from")})
+    if nav_stage is None:
+        nav_stage = next((s for s in NAV_STAGES if s in summary), None)
+        if nav_stage is None:
+            raise ValueError(f"{run!r}: no navigation stage has finished ({', '.join(NAV_STAGES)}); train bc first")
+    elif nav_stage not in summary:
+        raise ValueError(f"{run!r}: stage {nav_stage!r} has not finished (finished: {sorted(summary)})")
+    models = ["qa", "question", "navigator"]
+    if agent_cfg.variant != "blindfold":
+        models.append("perception")
+    if agent_cfg.variant == "mind":
+        models += ["vae", "imagery"]
+    params = {}
+    for m in models:
+        producers = (nav_stage,) if m in ("navigator", "question") else PRODUCERS[m]
+        for p in producers:
+            got = load_stage_params(roots, p, cfg, camera, (m,))
+            if got:
+                params.update(got)
+                break
+        else:
+            raise ValueError(f"{run!r}: no finished stage holds the {m!r} parameters ({' / '.join(producers)})")
+    data = summary.get(nav_stage, {}).get("data")
+    return Agent(agent_cfg), params, {"nav_stage": nav_stage, "data": data, "variant": agent_cfg.variant}
+
+
+def write_eval(run: str, result: dict) -> tuple[str, str]:
+    """Write `result` as RUN/eval/<split>-<nav stage>-<driver>[-N].json and .md (never overwriting)."""
+    import json
+    import os
+
+    from mindjax.eval.metrics import to_markdown
+
+    folder = os.path.join(run, "eval")
+    os.makedirs(folder, exist_ok=True)
+    base = f"{result['split']}-{result.get('nav_stage', 'agent')}-{result['driver']}"
+    name, k = base, 1
+    while os.path.exists(os.path.join(folder, name + ".json")) or os.path.exists(os.path.join(folder, name + ".md")):
+        k += 1
+        name = f"{base}-{k}"
+    jp, mp = os.path.join(folder, name + ".json"), os.path.join(folder, name + ".md")
+    with open(jp, "w") as f:
+        json.dump(result, f, indent=1, sort_keys=True)
+    title = f"# {result.get('variant', '')} {result.get('nav_stage', '')} on {result['split']} (driver {result['driver']}, max {result['max_actions']} actions)\n\n"
+    with open(mp, "w") as f:
+        f.write(title + to_markdown(result["aggregate"]) + "\n")
+    return jp, mp

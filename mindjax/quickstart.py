@@ -1,0 +1,181 @@
+"""`mindjax quickstart`: the whole pipeline on the tiny preset in minutes on a laptop CPU.
+
+    OUT/data/            the tiny dataset (30 houses)
+    OUT/mind/            run: perception, vae, imagery, qa, bc, a2c (the MIND agent)
+    OUT/pacman/          run: bc, reinforce (PACMAN, BC+REINFORCE), reusing mind/'s pretrained models
+    OUT/report.md        metrics table, learning curves, mental images beside the real frames
+    OUT/*.png, *.gif     the pictures the report shows
+
+The budgets (`BUDGET`) are small: this shows every part working end to end, not trained agents.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+
+import jax
+import numpy as np
+
+from mindjax.rundir import fresh_run_dir
+
+# updates per stage and the stage settings of the quickstart
+BUDGET = {
+    "perception": 120, "vae": 150, "imagery": 100, "qa": 150, "bc": 300, "a2c": 30, "reinforce": 30,
+}
+# small models and, for so few updates, larger learning rates than the paper's (VAE 1e-4, imagery
+# 1e-5, which `mindjax train` keeps as defaults)
+OVERRIDES = {
+    "agent.size": "small", "vae.lr": 1e-3, "imagery.lr": 1e-3,
+    "perception.batch_size": 16, "vae.batch_size": 16, "imagery.batch_size": 8, "imagery.window": 16,
+    "qa.batch_size": 16, "bc.batch_size": 8, "bc.window": 20, "bc.check_every": 10, "bc.master_accuracy": 0.75,
+    "a2c.batch_size": 8, "a2c.max_actions": 30, "a2c.spawn_levels": ["T-10"],
+    "reinforce.batch_size": 8, "reinforce.max_actions": 30, "reinforce.spawn_levels": ["T-10"],
+    **{f"{s}.log_every": 5 for s in BUDGET}, **{f"{s}.checkpoint_every": 40 for s in BUDGET},
+}
+EVAL_MAX_ACTIONS = 50
+
+
+def _plan():
+    mind = [(s, BUDGET[s]) for s in ("perception", "vae", "imagery", "qa", "bc", "a2c")]
+    pacman = [("bc", BUDGET["bc"]), ("reinforce", BUDGET["reinforce"])]
+    return mind, pacman
+
+
+def quickstart(out: str | None = None, explicit: bool = False, quiet: bool = False) -> dict:
+    from mindjax.data import load_dataset, preset
+    from mindjax.data.generate import generate
+    from mindjax.eval.evaluate import evaluate, load_agent, write_eval
+    from mindjax.train.config import load_config
+    from mindjax.train.loop import run_stage
+
+    out = fresh_run_dir(out or os.path.join("runs", "quickstart"), explicit)
+    t0 = time.monotonic()
+    timings = {}
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))  # noqa: E731
+
+    say(f"[quickstart] {out}: generating the tiny dataset")
+    t = time.monotonic()
+    generate(os.path.join(out, "data"), preset("tiny"), seed=0, workers=max(1, min(2, os.cpu_count() or 1)),
+             progress=not quiet)
+    ds = load_dataset(os.path.join(out, "data"))
+    timings["data"] = time.monotonic() - t
+
+    mind_plan, pacman_plan = _plan()
+    runs = {"mind": os.path.join(out, "mind"), "pacman": os.path.join(out, "pacman")}
+    for variant, plan in (("mind", mind_plan), ("pacman", pacman_plan)):
+        cfg = load_config(variant, overrides=OVERRIDES)
+        for stage, steps in plan:
+            say(f"[quickstart] {variant}: stage {stage} ({steps} updates)")
+            t = time.monotonic()
+            run_stage(stage, ds, runs[variant], cfg, seed=0, steps=steps, quiet=quiet,
+                      init_from=runs["mind"] if variant == "pacman" else None)
+            timings[f"{variant}/{stage}"] = time.monotonic() - t
+
+    results = {}
+    for variant, run in runs.items():
+        say(f"[quickstart] evaluating {variant} on test")
+        t = time.monotonic()
+        agent, params, info = load_agent(run)
+        res = evaluate(agent, params, ds, "test", max_actions=EVAL_MAX_ACTIONS, batch_size=16, progress=not quiet)
+        res.update(run=os.path.abspath(run), nav_stage=info["nav_stage"], variant=variant)
+        write_eval(run, res)
+        results[variant] = res
+        timings[f"eval/{variant}"] = time.monotonic() - t
+
+    say("[quickstart] writing the report")
+    t = time.monotonic()
+    pictures = _pictures(out, ds, runs)
+    timings["report"] = time.monotonic() - t
+    timings["total"] = time.monotonic() - t0
+    _write_report(out, results, pictures, timings)
+    return {"out": out, "report": os.path.join(out, "report.md"), "wall_s": round(timings["total"], 1),
+            "all": {v: r["aggregate"]["all"] for v, r in results.items()}}
+
+
+def _pictures(out, ds, runs) -> dict:
+    """Learning curves, the mental images of one test episode, its GIF and the top-down paths."""
+    import jax.numpy as jnp
+
+    from mindjax.data.loader import Loader
+    from mindjax.eval.evaluate import evaluate_batch, load_agent
+    from mindjax.scenes.house import generate_house
+    from mindjax.sim.camera import CameraConfig
+    from mindjax.sim.env import EnvConfig, EQAEnv
+    from mindjax.train.runs import RunDir
+    from mindjax.viz import episode_gif_with_inset, mental_image_grid, plot_episode_paths, plot_learning_curves
+
+    pics = {}
+    for variant, run in runs.items():
+        records = RunDir(run, {}, True).read_metrics()
+        p = os.path.join(out, f"curves_{variant}.png")
+        plot_learning_curves(p, {s: [r for r in records if r.get("stage") == s] for s in dict.fromkeys(
+            r["stage"] for r in records)}, metrics=("loss",), title=f"{variant}: loss per stage", smooth=3)
+        pics[f"curves_{variant}"] = p
+    loader = Loader(ds, "test", 1)
+    q = int(loader.indices[0])
+    batch = loader.batch(np.array([q], np.int32))
+    room = jnp.asarray(ds["test"].questions["room"][[q]])
+    paths = {}
+    for variant, run in runs.items():
+        agent, params, _ = load_agent(run)
+        s = agent.config.image_size
+        env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=EVAL_MAX_ACTIONS))
+        o = jax.device_get(evaluate_batch(agent, env, params, jax.random.key(0), batch, room,
+                                          jnp.zeros((1,), jnp.int32), record=True))
+        tr = o["trajectory"]
+        n = max(int(tr.n_actions[0]), 1)
+        paths[variant.upper()] = np.asarray(tr.poses[: n + 1, 0])
+        if variant == "mind":
+            imagined = np.asarray(agent.mental_image(params, jnp.asarray(tr.imagined[:n, 0])))
+            real = np.asarray(tr.rgb[:n, 0])
+            pics["mental_grid"] = mental_image_grid(os.path.join(out, "mental_images.png"), real, imagined,
+                                                    planned=np.asarray(tr.planned[:n, 0]))
+            pics["mental_gif"] = episode_gif_with_inset(os.path.join(out, "episode.gif"), real, imagined,
+                                                        actions=np.asarray(tr.actions[:n, 0]))
+    house = generate_house(int(ds["test"].house_seed[ds["test"].questions["house"][q]]), ds.config.house_config)
+    expert = np.asarray(ds["test"].questions["expert_poses"][q])
+    n_exp = int(ds["test"].questions["n_actions"][q])
+    spawn = np.asarray(ds["test"].questions["spawn_pose"][q, 0])
+    k = int(np.argmin(np.linalg.norm(expert[: n_exp + 1, :2] - spawn[:2], axis=1)))
+    p = os.path.join(out, "topdown.png")
+    plot_episode_paths(house, p, expert=expert[k: n_exp + 1], agents=paths,
+                       target=np.asarray(ds["test"].questions["target_pose"][q, :2]),
+                       title=f"test question {q}: {ds['test'].text[q]}")
+    pics["topdown"] = p
+    pics["question"] = f"{ds['test'].text[q]} (answer: {ds['test'].answer_text[q]})"
+    return pics
+
+
+def _fmt(v):
+    return "–" if v is None else f"{v:.3f}"
+
+
+def _write_report(out, results, pics, timings):
+    rows = ["| agent | level | n | d_0 | d_T | d_delta | d_min | stop | episode length | accuracy | MRR |",
+            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for variant, res in results.items():
+        for lv, a in res["aggregate"].items():
+            rows.append(f"| {variant} ({res['nav_stage']}) | {lv} | {a['n']} | " + " | ".join(
+                _fmt(a[k]) for k in ("d_0", "d_T", "d_delta", "d_min", "stop", "episode_length", "accuracy",
+                                     "reciprocal_rank")) + " |")
+    rel = lambda p: os.path.relpath(p, out)  # noqa: E731
+    text = [
+        "# mindjax quickstart", "",
+        "The tiny preset (30 houses), every training stage at a small budget, and evaluation on the test",
+        f"split from the T-10/30/50 spawns with at most {EVAL_MAX_ACTIONS} actions. These budgets show the",
+        "pipeline working end to end; they do not train agents to the paper's level.", "",
+        "## Metrics (test split)", "", *rows, "",
+        "## Learning curves", "", f"![mind]({rel(pics['curves_mind'])})", f"![pacman]({rel(pics['curves_pacman'])})", "",
+        "## What MIND imagines", "", f"Question: {pics['question']}", "",
+        "Top: the frames the agent saw at its planner steps; bottom: the decoded mental image of the code",
+        "the imagery model predicts for the action chosen there.", "",
+        f"![mental images]({rel(pics['mental_grid'])})", "", f"![episode]({rel(pics['mental_gif'])})", "",
+        "## Paths", "", f"![top-down]({rel(pics['topdown'])})", "",
+        "## Time (s)", "", "| part | s |", "|---|---|", *[f"| {k} | {v:.1f} |" for k, v in timings.items()], "",
+    ]
+    with open(os.path.join(out, "report.md"), "w") as f:
+        f.write("\n".join(text))
+    with open(os.path.join(out, "timings.json"), "w") as f:
+        json.dump({k: round(v, 2) for k, v in timings.items()}, f, indent=1, sort_keys=True)
