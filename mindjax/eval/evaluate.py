@@ -118,7 +118,7 @@ def load_agent(run: str, nav_stage: str | None = None) -> tuple[Agent, dict, dic
     summary = json.load(open(summary_path)) if os.path.isfile(summary_path) else {}
     cfg = TrainConfig(agent=agent_cfg)
     camera = camera_for(agent_cfg)
-    roots = [os.path.abspath(run)] + sorted({e["init_from"] for e in summary.values() if e.get("init_from")})
+    roots = [os.path.abspath(run)]  # and, through load_stage_params, the runs it took models from
     if nav_stage is None:
         nav_stage = next((s for s in NAV_STAGES if s in summary), None)
         if nav_stage is None:

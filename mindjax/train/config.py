@@ -53,10 +53,16 @@ class StageConfig:
     grad_clip: float = 10.0  # global-norm clipping of the gradient
     log_every: int = 10
     checkpoint_every: int = 50
+    split: str = "train"  # the questions trained on (the few-shot experiment trains on "val")
+    questions: int = 0  # train on the first N questions of a fixed (seed-free) shuffle of the split; 0: all
 
     def __post_init__(self):
         _pos_int(self, "steps", "batch_size", "log_every", "checkpoint_every")
         _pos_float(self, "lr", "grad_clip")
+        if self.split not in ("train", "val", "test"):
+            _bad(self, "split", "must be 'train', 'val' or 'test'")
+        if isinstance(self.questions, bool) or not isinstance(self.questions, int) or self.questions < 0:
+            _bad(self, "questions", "must be an integer >= 0")
 
 
 @dataclasses.dataclass(frozen=True)

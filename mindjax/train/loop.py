@@ -87,8 +87,15 @@ class StageData:
     """The train split as fixed-shape batches; the batch of update `step` depends only on
     (seed, step): epoch e = step // len(loader) is a permutation drawn from fold_in(key, e)."""
 
-    def __init__(self, ds: Dataset, batch_size: int, seed: int, box_class: bool = False, split: str = "train"):
+    def __init__(self, ds: Dataset, batch_size: int, seed: int, box_class: bool = False, split: str = "train",
+                 questions: int = 0):
         self.loader = Loader(ds, split, batch_size)
+        if questions:
+            if questions > len(self.loader.indices):
+                raise ValueError(f"questions: the {split!r} split has {len(self.loader.indices)} questions, "
+                                 f"fewer than the {questions} asked for")
+            subset = np.random.default_rng(12345).permutation(self.loader.indices)[:questions]
+            self.loader.indices = np.sort(subset).astype(np.int32)
         self.key = jax.random.fold_in(jax.random.key(seed), 7)
         self._order = (None, None)
         self.box_class = None
@@ -131,10 +138,25 @@ def _finished(run_path: str, stage: str) -> bool:
     return stage in RunDir(run_path, {}, True).read_summary()
 
 
+def run_roots(run_paths: list[str]) -> list[str]:
+    """The run folders in `run_paths` followed by those their stages took models from (--from),
+    transitively, in order and without repeats."""
+    out, todo = [], [os.path.abspath(p) for p in run_paths if p]
+    while todo:
+        p = todo.pop(0)
+        if p in out:
+            continue
+        out.append(p)
+        if os.path.isfile(os.path.join(p, "summary.json")):
+            todo += [e["init_from"] for e in RunDir(p, {}, True).read_summary().values() if e.get("init_from")]
+    return out
+
+
 def load_stage_params(run_paths: list[str], stage: str, cfg: TrainConfig, camera: CameraConfig, models) -> dict:
     """The final parameters of `models` trained by `stage`, from the first run folder in
-    `run_paths` where that stage has finished; configs compared model by model."""
-    for path in run_paths:
+    `run_paths` (or a run they took models from) where that stage has finished; configs are
+    compared model by model."""
+    for path in run_roots(run_paths):
         if not path or not _finished(path, stage):
             continue
         st = STAGE_DEFS[stage]
@@ -187,6 +209,9 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
     if stage_name not in STAGE_DEFS:
         raise ValueError(f"unknown stage {stage_name!r}; stages: {list(STAGES)}")
     stage = STAGE_DEFS[stage_name]
+    init_from = os.path.abspath(init_from) if init_from else None
+    if init_from and not os.path.isfile(os.path.join(init_from, "config.json")):
+        raise ValueError(f"--from {init_from!r}: not a run folder (no config.json)")
     if steps is not None:
         config = dataclasses.replace(config, **{stage_name: dataclasses.replace(config.stage(stage_name), steps=steps)})
     scfg = config.stage(stage_name)
@@ -217,7 +242,8 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         state = dp.replicate(state)
         update_fn, _ = make_update(stage, ctx)
         update = dp.jit(update_fn, donate_argnums=(0,))
-        batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes)
+        batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
+                            questions=scfg.questions)
         bar = _progress(scfg.steps, step0, f"{stage_name}", quiet)
         frames_per_update = stage.frames(ctx)
         last = {}
@@ -226,8 +252,10 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         for step in range(step0, scfg.steps):
             state, metrics = update(state, frozen, dp.shard(batches.batch_at(step)))
             metrics = jax.device_get(metrics)
+            # the gradient's norm too: a finite loss with a NaN/inf gradient makes NaN parameters,
+            # which must not be checkpointed as the last good state
             losses = {k: v for k, v in metrics.items() if "loss" in k or k in ("recon", "kl", "nll", "ce", "rgb",
-                                                                              "depth", "semantic")}
+                                                                              "depth", "semantic", "grad_norm")}
             check_finite(losses, step + 1)
             n_log += 1
             done = step + 1
@@ -249,7 +277,7 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
             bar.close()
         if step0 >= scfg.steps and not last:  # already finished: report the checkpoint as it is
             last = {r_k: v for r_k, v in (rd.read_metrics(stage_name) or [{}])[-1].items()
-                    if r_k not in ("step", "stage")}
+                    if r_k not in ("step", "stage", "frames_per_s", "updates_per_s")}  # as a run that ends here
         final = {k: v for k, v in last.items() if np.ndim(v) == 0}
         extra = {"curriculum_level": final["curriculum_level"]} if "curriculum_level" in final else {}
         entry = rd.write_summary(stage_name, scfg.steps, final, jax.device_get(state.params),

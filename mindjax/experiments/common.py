@@ -1,0 +1,263 @@
+"""What the experiments share: budgets, the dataset, training a navigator run, evaluating it,
+mean +- std over seeds, and the report with one line per claim of the paper.
+
+Every experiment writes one folder:
+
+    OUT/data/                 the dataset (or --data DIR is used as it is)
+    OUT/pretrain/             perception, vae, imagery, qa (the MIND module and the answerer),
+                              trained once on the train split and shared by every navigator
+    OUT/<variant>-s<seed>/    navigator runs (bc, then a2c / reinforce), `--from pretrain`
+    OUT/results.json          every number the report shows
+    OUT/report.md, *.png      the table, the claims, the pictures
+
+A finished run is reused when the experiment is started again (runs resume), so an interrupted
+experiment continues where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from mindjax.eval.metrics import LEVELS
+
+PRETRAIN_STAGES = ("perception", "vae", "imagery", "qa")
+
+
+@dataclasses.dataclass(frozen=True)
+class Budget:
+    name: str
+    preset: str  # dataset preset generated when --data is not given
+    size: str  # agent sizes: "small" | "paper"
+    seeds: tuple[int, ...]
+    steps: dict  # stage -> updates
+    overrides: dict  # dotted config overrides for every run
+    eval_max_actions: int
+    eval_limit: Optional[int]  # questions of the test split evaluated (None: all)
+    eval_batch: int
+    fewshot_sizes: tuple[int, ...]
+
+
+_SHARED = {"a2c.spawn_levels": ["T-10", "T-30"], "reinforce.spawn_levels": ["T-10", "T-30"]}
+BUDGETS = {
+    # the test suite's: every code path once, in a minute or two
+    "smoke": Budget("smoke", "tiny", "small", (0, 1),
+                    {"perception": 2, "vae": 2, "imagery": 2, "qa": 2, "bc": 2, "a2c": 2, "reinforce": 2},
+                    {**_SHARED, "bc.window": 8, "a2c.max_actions": 8, "reinforce.max_actions": 8,
+                     **{f"{s}.batch_size": 4 for s in ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")},
+                     "imagery.window": 8},
+                    eval_max_actions=10, eval_limit=4, eval_batch=4, fewshot_sizes=(8, 16)),
+    # the default: a few hours on a 2-core CPU
+    "cpu": Budget("cpu", "small", "small", (0, 1, 2),
+                  {"perception": 600, "vae": 600, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150},
+                  {**_SHARED, "vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.window": 30, "bc.master_accuracy": 0.8,
+                   "a2c.max_actions": 40, "reinforce.max_actions": 40, "a2c.batch_size": 16,
+                   "reinforce.batch_size": 16},
+                  eval_max_actions=100, eval_limit=100, eval_batch=16, fewshot_sizes=(50, 100, 200, 400)),
+    # the paper's scale: its preset, its model sizes, long schedules (accelerators)
+    "full": Budget("full", "paper", "paper", (0, 1, 2),
+                   {"perception": 20000, "vae": 20000, "imagery": 20000, "qa": 10000, "bc": 20000, "a2c": 20000,
+                    "reinforce": 20000},
+                   {**_SHARED, "a2c.spawn_levels": ["T-10", "T-30", "T-50"],
+                    "reinforce.spawn_levels": ["T-10", "T-30", "T-50"], "bc.window": 100, "a2c.max_actions": 100,
+                    "reinforce.max_actions": 100, "bc.batch_size": 20, "a2c.batch_size": 20},
+                   eval_max_actions=100, eval_limit=None, eval_batch=32, fewshot_sizes=(50, 100, 200, 400)),
+}
+
+
+def budget(name: str) -> Budget:
+    if name not in BUDGETS:
+        raise ValueError(f"--budget: must be one of {list(BUDGETS)} (got {name!r})")
+    return BUDGETS[name]
+
+
+class Experiment:
+    """One experiment folder: the dataset, the shared pretraining run, navigator runs, results."""
+
+    def __init__(self, out: str, budget: Budget, data: Optional[str] = None, quiet: bool = False,
+                 workers: int = 2):
+        from mindjax.rundir import fresh_run_dir
+
+        self.out = os.path.abspath(out)
+        self.budget = budget
+        self.quiet = quiet
+        self.t0 = time.monotonic()
+        meta = os.path.join(self.out, "experiment.json")
+        if os.path.isfile(meta):  # the same experiment started again: continue it
+            with open(meta) as f:
+                saved = json.load(f)
+            if saved["budget"] != budget.name or saved.get("data") != (os.path.abspath(data) if data else None):
+                raise ValueError(f"{self.out!r} holds an experiment with budget {saved['budget']!r} and data "
+                                 f"{saved.get('data')!r}; use another --out")
+        else:
+            fresh_run_dir(self.out, explicit=True)
+            with open(meta, "w") as f:
+                json.dump({"budget": budget.name, "data": os.path.abspath(data) if data else None}, f)
+        self.data = os.path.abspath(data) if data else self._generate(workers)
+        from mindjax.data import load_dataset
+
+        self.ds = load_dataset(self.data)
+
+    def say(self, *a):
+        if not self.quiet:
+            print(f"[{time.monotonic() - self.t0:7.1f}s]", *a, flush=True)
+
+    def _generate(self, workers):
+        from mindjax.data import preset
+        from mindjax.data.generate import generate
+
+        path = os.path.join(self.out, "data")
+        if not os.path.isfile(os.path.join(path, "manifest.json")):
+            self.say(f"generating the {self.budget.preset} dataset")
+            generate(path, preset(self.budget.preset), seed=0, workers=workers, progress=not self.quiet)
+        return path
+
+    def config(self, variant: str, extra: Optional[dict] = None):
+        from mindjax.train.config import load_config
+
+        return load_config(variant, size=self.budget.size, overrides={**self.budget.overrides, **(extra or {})})
+
+    def run(self, name: str) -> str:
+        return os.path.join(self.out, name)
+
+    def train(self, name: str, variant: str, stages: Sequence[str], seed: int = 0, extra: Optional[dict] = None,
+              init_from: Optional[str] = "pretrain") -> str:
+        """Train `stages` in run `name` (resumed if started before); returns its path."""
+        from mindjax.train.loop import run_stage
+
+        cfg = self.config(variant, extra)
+        path = self.run(name)
+        src = self.run(init_from) if init_from else None
+        for st in stages:
+            self.say(f"{name}: {st}")
+            run_stage(st, self.ds, path, cfg, seed=seed, steps=self.budget.steps[st], quiet=self.quiet, init_from=src)
+        return path
+
+    def pretrain(self) -> str:
+        return self.train("pretrain", "mind", PRETRAIN_STAGES, seed=0, init_from=None)
+
+    def evaluate(self, name: str, nav_stage: Optional[str] = None, driver: str = "agent") -> dict:
+        """Aggregated test metrics of a run's navigator (cached in the run's eval/ folder)."""
+        from mindjax.eval.evaluate import evaluate, load_agent, write_eval
+
+        tag = f"{nav_stage or 'last'}-{driver}"
+        cache = os.path.join(self.run(name), f"eval-{tag}.json")
+        if os.path.isfile(cache):
+            with open(cache) as f:
+                return json.load(f)
+        agent, params, info = load_agent(self.run(name), nav_stage)
+        b = self.budget
+        res = evaluate(agent, params, self.ds, "test", max_actions=b.eval_max_actions, batch_size=b.eval_batch,
+                       driver=driver, limit=b.eval_limit)
+        res.update(run=self.run(name), nav_stage=info["nav_stage"], variant=info["variant"])
+        write_eval(self.run(name), res)
+        with open(cache + ".tmp", "w") as f:
+            json.dump(res["aggregate"], f)
+        os.replace(cache + ".tmp", cache)
+        return res["aggregate"]
+
+    def write(self, name: str, obj: Any) -> str:
+        p = os.path.join(self.out, name)
+        with open(p + ".tmp", "w") as f:
+            json.dump(obj, f, indent=1, sort_keys=True, allow_nan=False, default=_json_default)
+        os.replace(p + ".tmp", p)
+        return p
+
+    def wall(self) -> float:
+        return time.monotonic() - self.t0
+
+
+def _json_default(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    raise TypeError(type(x).__name__)
+
+
+# ----------------------------------------------------------------------------- numbers
+
+def mean_std(values: Sequence[Optional[float]]) -> dict:
+    v = [float(x) for x in values if x is not None and math.isfinite(x)]
+    if not v:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(np.mean(v)), "std": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, "n": len(v)}
+
+
+def over_seeds(aggs: Sequence[dict], metric: str, level: str) -> dict:
+    return mean_std([a[level][metric] for a in aggs])
+
+
+def fmt(ms: dict, digits: int = 3) -> str:
+    if ms["mean"] is None:
+        return "–"
+    return f"{ms['mean']:.{digits}f} ± {ms['std']:.{digits}f}"
+
+
+def compare(claim: str, a_name: str, a: dict, b_name: str, b: dict, higher_is_better: bool = True) -> dict:
+    """One claim 'a beats b': supported when a's mean is better; 'clearly' when the gap exceeds
+    the larger of the two standard deviations over seeds."""
+    if a["mean"] is None or b["mean"] is None:
+        return {"claim": claim, "verdict": "untested (no valid episodes)", "a": a, "b": b}
+    gap = (a["mean"] - b["mean"]) * (1 if higher_is_better else -1)
+    spread = max(a["std"] or 0.0, b["std"] or 0.0)
+    if gap > 0:
+        verdict = "supported" if gap > spread else "weakly supported (within one std)"
+    else:
+        verdict = "not supported" if -gap > spread else "not supported (within one std)"
+    return {"claim": claim, "verdict": verdict, "a": a, "b": b, "a_name": a_name, "b_name": b_name, "gap": gap}
+
+
+def claims_markdown(claims: Sequence[dict]) -> list[str]:
+    out = []
+    for c in claims:
+        nums = f"{c.get('a_name', 'A')} {fmt(c['a'])} vs {c.get('b_name', 'B')} {fmt(c['b'])}"
+        out.append(f"- **{c['verdict']}** — {c['claim']}: {nums}")
+    return out
+
+
+def table_markdown(rows: dict, metrics: Sequence[str], levels: Sequence[str] = LEVELS) -> list[str]:
+    """rows: name -> list of aggregates (one per seed) -> a Markdown table of mean ± std."""
+    head = "| method | " + " | ".join(f"{m} {lv}" for m in metrics for lv in levels) + " |"
+    out = [head, "|---|" + "---|" * (len(metrics) * len(levels))]
+    for name, aggs in rows.items():
+        out.append(f"| {name} | " + " | ".join(fmt(over_seeds(aggs, m, lv)) for m in metrics for lv in levels) + " |")
+    return out
+
+
+def write_report(exp: Experiment, title: str, lines: Sequence[str]) -> str:
+    p = os.path.join(exp.out, "report.md")
+    head = [f"# {title}", "", f"Budget `{exp.budget.name}` (seeds {list(exp.budget.seeds)}, models "
+            f"`{exp.budget.size}`, dataset `{exp.ds.config.preset}` at {exp.data}); test split, at most "
+            f"{exp.budget.eval_max_actions} actions per episode"
+            + (f", the first {exp.budget.eval_limit} questions" if exp.budget.eval_limit else "")
+            + f". Wall time {exp.wall():.0f} s.", ""]
+    with open(p + ".tmp", "w") as f:
+        f.write("\n".join(head + list(lines)) + "\n")
+    os.replace(p + ".tmp", p)
+    return p
+
+
+def cli(description: str, argv=None):
+    import argparse
+
+    ap = argparse.ArgumentParser(description=description)
+    ap.add_argument("--budget", default="cpu", choices=list(BUDGETS),
+                    help="smoke (tests, minutes) | cpu (default, a few hours on 2 cores) | full (the paper's scale)")
+    ap.add_argument("--out", default=None, help="experiment folder (default: a fresh runs/<experiment>-<budget>[-N])")
+    ap.add_argument("--data", default=None, help="use this dataset instead of generating the budget's preset")
+    ap.add_argument("--workers", type=int, default=2, help="processes for dataset generation")
+    ap.add_argument("--quiet", action="store_true")
+    return ap.parse_args(argv)
+
+
+def default_out(name: str, budget_name: str, out: Optional[str]) -> tuple[str, bool]:
+    from mindjax.rundir import fresh_run_dir
+
+    if out:
+        return out, True
+    return fresh_run_dir(os.path.join("runs", f"{name}-{budget_name}"), explicit=False), True
