@@ -20,6 +20,9 @@
     mindjax eval --run RUN_DIR [--split test] [--stage a2c|reinforce|bc] [--driver agent|expert|random|forward]
         EQA metrics at T-10/30/50 as JSON and a Markdown table, in RUN_DIR/eval/.
 
+    mindjax viz episode --run RUN_DIR --question ID [--split test] [--level T-10] [--compare RUN_DIR]
+        mental images beside the real frames, a GIF with the imagined subgoal inset, top-down paths.
+
     mindjax quickstart [--out DIR]
         the whole pipeline on the tiny preset: data, every stage, evaluation and a report.
 """
@@ -189,6 +192,18 @@ def cmd_eval(args) -> int:
     return 0
 
 
+def cmd_viz_episode(args) -> int:
+    from mindjax.data.expert import SPAWN_LEVELS
+    from mindjax.eval.pictures import episode_pictures
+
+    out = args.out or os.path.join(args.run, "pictures")
+    others = {os.path.basename(os.path.normpath(r)): r for r in (args.compare or [])}
+    res = episode_pictures(args.run, args.question, out, data=args.data, split=args.split,
+                           level=SPAWN_LEVELS.index(args.level), others=others, max_actions=args.max_actions)
+    print(json.dumps(res, sort_keys=True))
+    return 0
+
+
 def cmd_quickstart(args) -> int:
     from mindjax.quickstart import quickstart
 
@@ -248,6 +263,18 @@ def main(argv=None) -> int:
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--quiet", action="store_true")
     ev.set_defaults(func=cmd_eval)
+    viz = sub.add_parser("viz", help="pictures of a trained agent")
+    vsub = viz.add_subparsers(dest="viz_command", required=True)
+    ve = vsub.add_parser("episode", help="mental images, GIF with the imagined subgoal, top-down paths of one question")
+    ve.add_argument("--run", required=True)
+    ve.add_argument("--question", type=int, required=True, help="question index within the split")
+    ve.add_argument("--split", default="test", choices=["train", "val", "test"])
+    ve.add_argument("--level", default="T-10", choices=["T-10", "T-30", "T-50"], help="spawn")
+    ve.add_argument("--compare", action="append", help="another run whose path is drawn too (repeatable)")
+    ve.add_argument("--data", default=None)
+    ve.add_argument("--max-actions", type=int, default=100)
+    ve.add_argument("--out", default=None, help="folder (default: RUN_DIR/pictures)")
+    ve.set_defaults(func=cmd_viz_episode)
     qs = sub.add_parser("quickstart", help="data, every stage, evaluation and a report on the tiny preset")
     qs.add_argument("--out", default=None, help="folder (default: a fresh runs/quickstart[-N])")
     qs.add_argument("--quiet", action="store_true")

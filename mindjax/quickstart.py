@@ -15,9 +15,6 @@ import json
 import os
 import time
 
-import jax
-import numpy as np
-
 from mindjax.rundir import fresh_run_dir
 
 # updates per stage and the stage settings of the quickstart
@@ -95,16 +92,12 @@ def quickstart(out: str | None = None, explicit: bool = False, quiet: bool = Fal
 
 
 def _pictures(out, ds, runs) -> dict:
-    """Learning curves, the mental images of one test episode, its GIF and the top-down paths."""
-    import jax.numpy as jnp
-
+    """Learning curves, and for the first test question: MIND's mental images beside the real
+    frames, its GIF with the imagined subgoal inset, and the top-down paths of MIND and PACMAN."""
     from mindjax.data.loader import Loader
-    from mindjax.eval.evaluate import evaluate_batch, load_agent
-    from mindjax.scenes.house import generate_house
-    from mindjax.sim.camera import CameraConfig
-    from mindjax.sim.env import EnvConfig, EQAEnv
+    from mindjax.eval.pictures import episode_pictures
     from mindjax.train.runs import RunDir
-    from mindjax.viz import episode_gif_with_inset, mental_image_grid, plot_episode_paths, plot_learning_curves
+    from mindjax.viz import plot_learning_curves
 
     pics = {}
     for variant, run in runs.items():
@@ -113,38 +106,11 @@ def _pictures(out, ds, runs) -> dict:
         plot_learning_curves(p, {s: [r for r in records if r.get("stage") == s] for s in dict.fromkeys(
             r["stage"] for r in records)}, metrics=("loss",), title=f"{variant}: loss per stage", smooth=3)
         pics[f"curves_{variant}"] = p
-    loader = Loader(ds, "test", 1)
-    q = int(loader.indices[0])
-    batch = loader.batch(np.array([q], np.int32))
-    room = jnp.asarray(ds["test"].questions["room"][[q]])
-    paths = {}
-    for variant, run in runs.items():
-        agent, params, _ = load_agent(run)
-        s = agent.config.image_size
-        env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=EVAL_MAX_ACTIONS))
-        o = jax.device_get(evaluate_batch(agent, env, params, jax.random.key(0), batch, room,
-                                          jnp.zeros((1,), jnp.int32), record=True))
-        tr = o["trajectory"]
-        n = max(int(tr.n_actions[0]), 1)
-        paths[variant.upper()] = np.asarray(tr.poses[: n + 1, 0])
-        if variant == "mind":
-            imagined = np.asarray(agent.mental_image(params, jnp.asarray(tr.imagined[:n, 0])))
-            real = np.asarray(tr.rgb[:n, 0])
-            pics["mental_grid"] = mental_image_grid(os.path.join(out, "mental_images.png"), real, imagined,
-                                                    planned=np.asarray(tr.planned[:n, 0]))
-            pics["mental_gif"] = episode_gif_with_inset(os.path.join(out, "episode.gif"), real, imagined,
-                                                        actions=np.asarray(tr.actions[:n, 0]))
-    house = generate_house(int(ds["test"].house_seed[ds["test"].questions["house"][q]]), ds.config.house_config)
-    expert = np.asarray(ds["test"].questions["expert_poses"][q])
-    n_exp = int(ds["test"].questions["n_actions"][q])
-    spawn = np.asarray(ds["test"].questions["spawn_pose"][q, 0])
-    k = int(np.argmin(np.linalg.norm(expert[: n_exp + 1, :2] - spawn[:2], axis=1)))
-    p = os.path.join(out, "topdown.png")
-    plot_episode_paths(house, p, expert=expert[k: n_exp + 1], agents=paths,
-                       target=np.asarray(ds["test"].questions["target_pose"][q, :2]),
-                       title=f"test question {q}: {ds['test'].text[q]}")
-    pics["topdown"] = p
-    pics["question"] = f"{ds['test'].text[q]} (answer: {ds['test'].answer_text[q]})"
+    q = int(Loader(ds, "test", 1).indices[0])
+    ep = episode_pictures(runs["mind"], q, out, data=ds.path, split="test", level=0,
+                          others={"PACMAN (reinforce)": runs["pacman"]}, max_actions=EVAL_MAX_ACTIONS)
+    pics.update(mental_grid=ep["files"]["mental_images"], mental_gif=ep["files"]["gif"], topdown=ep["files"]["topdown"],
+                question=f"{ep['question']} (answer: {ep['answer']})")
     return pics
 
 
