@@ -1,0 +1,99 @@
+"""The evaluation loop: the expert navigator (d_T near 0, stop 100%, QA accuracy equal to the QA
+model's on the expert's final frames), a random navigator, and the `mindjax eval` command."""
+
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mindjax.data import load_dataset
+from mindjax.data.loader import Loader
+from mindjax.eval.evaluate import evaluate
+from mindjax.eval.metrics import METRIC_NAMES
+from mindjax.sim.camera import CameraConfig
+from mindjax.train import qa as qa_stage
+from mindjax.train.agent import Agent
+from mindjax.train.config import load_config
+from mindjax.train.stage import StageContext
+
+N_QUESTIONS = 16
+
+
+@pytest.fixture(scope="module")
+def setup(tiny):
+    ds = load_dataset(tiny)
+    cfg = load_config("mind", size="small")
+    agent = Agent(cfg.agent)
+    params = agent.init(jax.random.key(3))
+    return ds, cfg, agent, params
+
+
+@pytest.fixture(scope="module")
+def expert_result(setup):
+    ds, _, agent, params = setup
+    return evaluate(agent, params, ds, "test", max_actions=40, batch_size=8, driver="expert", levels=(0,),
+                    limit=N_QUESTIONS)
+
+
+def test_expert_reaches_the_target_and_stops(expert_result):
+    agg = expert_result["aggregate"]["T-10"]
+    assert agg["n"] + agg["n_invalid"] == N_QUESTIONS
+    assert agg["stop"] == 1.0
+    assert agg["d_T"] < 0.3
+    assert agg["d_delta"] > 0
+    assert agg["r_T"] == 1.0 and agg["r_e"] == 1.0
+    for e in expert_result["episodes"]:
+        if e["valid"]:
+            assert e["d_min"] <= e["d_T"] + 1e-6 and e["d_min"] <= e["d_0"] + 1e-6
+            assert 1 <= e["rank"] and 0 < e["reciprocal_rank"] <= 1
+
+
+def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
+    """Driven by the expert from T-10, the agent ends on the dataset's expert path, so its answer
+    (QA called once, on the frames it saw) equals the QA model's on the path's last 5 frames."""
+    ds, cfg, agent, params = setup
+    loader = Loader(ds, "test", N_QUESTIONS)
+    batch = loader.batch(loader.indices[:N_QUESTIONS])
+    ctx = StageContext(agent, cfg.qa, CameraConfig(width=64, height=64))
+    data = jax.jit(lambda p, b: qa_stage.prepare(ctx, p, {"batch": b}, jax.random.key(0), {}))(params, batch)
+    logits = agent.qa.answer(params["qa"], data["feats"], data["mask"], data["tokens"], data["token_mask"])
+    direct = np.asarray(jnp.argmax(logits, -1) == batch.answer, np.float32)
+    valid = np.array([e["valid"] for e in expert_result["episodes"]])
+    got = np.array([e["accuracy"] for e in expert_result["episodes"]])
+    assert valid.sum() >= N_QUESTIONS - 1
+    assert np.array_equal(got[valid], direct[valid])
+
+
+def test_random_navigator(setup):
+    ds, _, agent, params = setup
+    res = evaluate(agent, params, ds, "test", max_actions=20, batch_size=8, driver="random", levels=(0, 2), limit=8)
+    assert set(res["aggregate"]) == {"T-10", "T-30", "T-50", "all"}
+    assert res["aggregate"]["T-30"]["n"] == 0
+    for e in res["episodes"]:
+        assert all(np.isfinite(e[k]) for k in METRIC_NAMES)
+        assert e["episode_length"] <= 20
+        assert (e["stop"] == 1.0) == (e["episode_length"] < 20) or e["stop"] == 1.0
+
+
+def test_eval_cli_writes_json_and_markdown(tiny, tmp_path):
+    from mindjax.cli import main
+    from mindjax.train.loop import run_stage
+
+    run = str(tmp_path / "run")
+    ov = {"agent.size": "small", **{f"{s}.batch_size": 4 for s in ("qa", "bc")}, "bc.window": 8}
+    cfg = load_config("pacman", overrides=ov)
+    for stage in ("perception", "qa", "bc"):
+        run_stage(stage, tiny, run, cfg, steps=1, quiet=True)
+    args = ["eval", "--run", run, "--limit", "4", "--max-actions", "8", "--batch-size", "4", "--quiet"]
+    assert main(args) == 0
+    assert main(args) == 0  # a second evaluation is written beside the first, never over it
+    files = sorted(os.listdir(os.path.join(run, "eval")))
+    assert files == ["test-bc-agent-2.json", "test-bc-agent-2.md", "test-bc-agent.json", "test-bc-agent.md"]
+    with open(os.path.join(run, "eval", "test-bc-agent.json")) as f:
+        res = json.load(f)
+    assert res["variant"] == "pacman" and res["nav_stage"] == "bc" and res["max_actions"] == 8
+    assert "| T-10 |" in open(os.path.join(run, "eval", "test-bc-agent.md")).read()
+    assert main(["eval", "--run", str(tmp_path / "nope")]) == 2
