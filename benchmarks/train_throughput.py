@@ -1,0 +1,552 @@
+"""Training throughput: env frames/s of the a2c and bc updates, and the env's share of the a2c time.
+
+    python benchmarks/train_throughput.py --json FILE [--data DIR] [--batches 16 64] [--repeats 3]
+                                          [--steps 1] [--max-actions 50] [--sizes paper [small]]
+
+Every update is built as the training loop builds it (`mindjax.train.loop.run_stage`):
+`load_config(variant, size, overrides={"<stage>.batch_size": B, "a2c.max_actions": T})`,
+`StageContext(Agent(cfg.agent), cfg.<stage>, CameraConfig(64, 64), path_length=...)`,
+`jax.jit(make_update(stage, ctx)[0], donate_argnums=0)`, the state from `template_state`, the
+frozen models fresh from `Agent.init(key, stage.needed(variant))` (fresh weights: the throughput
+does not depend on what the weights learned, but the episode lengths do, see below), and the
+batches from `StageData(ds, B, seed).batch_at(step)` (built before the clock starts; their cost
+is `loader_s`).
+
+a2c: one update = a rollout of T = a2c.max_actions lockstep steps of B envs (every env is
+stepped and rendered at every step; a finished episode stays frozen but is still computed) +
+the gradient of the loss + Adam. env frames per update = B * T, so
+`env_frames_per_s` = B * T / (median seconds per update). `active_share` = mean episode length /
+T (from the update's `episode_length` metric): the share of those frames that belong to running
+episodes (fresh weights stop early: the planner's stop has probability ~1/4).
+bc: one update renders B * bc.window frames at the expert poses (no physics):
+`env_frames_per_s` = B * window / (median seconds per update).
+
+The env-only baseline, in the same process, at each batch: the same houses and spawns as the
+a2c batch, `jax.vmap(env.step)` of the a2c stage's env (`mindjax.train.rl.env_for`) for T steps
+with random forward / turn actions drawn up front (never stop, as in benchmarks/env_step.py:
+physics + camera + geodesic reward per step), timed two ways: in one `lax.scan` ("scan", the
+way the rollout runs it) and benchmarks/env_step.py's way, the compiled vmapped step called
+once per step from Python ("per_call"). Both are timed before each timed update (interleaved,
+so all three see the same machine load). `env_share` = median scan rollout / median a2c update,
+`network_share` = 1 - env_share, `ratio_vs_env_only` = a2c env_frames_per_s / scan env-only
+steps/s (equal to env_share by construction: both count B * T steps), `ratio_vs_env_step_py`
+the same against the per-call steps/s; `goal_met` checks the goal (a2c at no less than a third
+of env_step.py's env-only steps/s at the same batch) against the latter, `goal_met_vs_scan`
+against the former.
+
+Breakdown (at --breakdown-batches, default 16), measured in one interleaved loop: the env-only
+scan, the a2c rollout alone (`stage.prepare`, jitted), for MIND the rollout with the planned
+reward r_m switched off, and the update; so `measured_s` = {env_s, rollout_networks_s = rollout
+- env (Agent.act + QA (+ r_m) inside the rollout), loss_grad_adam_s = update - rollout,
+planned_reward_s = rollout - rollout without r_m}. Then one step's parts, each jitted alone at
+batch B and called T times (unfused, one dispatch per call: estimates that need not add up to
+the rollout): `env.step`, `Agent.act` (perception CNN, the navigator, and for MIND the VAE
+encoder and the imagery LSTM+MDN step), the perception CNN and the VAE encoder alone,
+`Agent.answer` (the QA model, called at every step for the final answer), and for MIND the
+planned reward's `Agent.answer_with_mental_image` (VAE decode + perception CNN on the mental
+image + QA) and its VAE decode alone; `per_update_s` of a part = T * its ms per step,
+`share_of_update` divides that by the update time.
+
+`compile_s` is the first call's wall time (trace + compile + one run; with JAX's persistent
+compilation cache, mindjax.cli.enable_compilation_cache, a rerun reads it from the cache). The
+steady-state times are medians over --repeats repeats of --steps updates each, after that first
+call. Without --data the tiny preset is generated (seed 0) into ~/.cache/mindjax/bench-data-tiny
+(reused when it is there) or, failing that, a temporary folder.
+
+The JSON (also printed to stdout): {"environment", "settings", "dataset", "env_only": {B: ...},
+"a2c": {variant: {B: {"env_frames_per_s", "env_share", "network_share", "ratio_vs_env_only",
+"ratio_vs_env_step_py", "goal_met", "compile_s", "update_s", ...}}}, "bc": {variant: {B: ...}},
+"breakdown": {variant: {B: ...}}, "small": {"a2c", "bc", "breakdown"} (with --sizes ... small), "goal",
+"notes", "total_s"}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+with contextlib.redirect_stdout(sys.stderr):  # mujoco.mjx prints warp import notices to stdout
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from mindjax.cli import enable_compilation_cache
+    from mindjax.data.config import preset
+    from mindjax.data.expert import SPAWN_LEVELS
+    from mindjax.data.storage import load_dataset
+    from mindjax.sim.camera import CameraConfig
+    from mindjax.sim.env import make_episode
+    from mindjax.sim.physics import FORWARD, TURN_LEFT, TURN_RIGHT
+    from mindjax.train import rl
+    from mindjax.train.agent import Agent
+    from mindjax.train.config import load_config
+    from mindjax.train.episodes import sample_levels, spawn_episodes
+    from mindjax.train.loop import STAGE_DEFS, StageData, template_state
+    from mindjax.train.stage import StageContext, make_update
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from _common import environment, median_seconds, write_json  # noqa: E402
+
+RESOLUTION = 64
+GOAL_RATIO = 1.0 / 3.0  # a2c env frames/s >= a third of env_step.py's steps/s at the same batch
+CACHED_DATA = os.path.join(os.path.expanduser("~"), ".cache", "mindjax", "bench-data-tiny")
+
+
+def log(msg):
+    print(msg, file=sys.stderr, flush=True)
+
+
+def block(tree):
+    jax.block_until_ready(tree)
+    return tree
+
+
+def parse_ints(values, flag) -> list[int]:
+    try:
+        out = [int(v) for text in values for v in str(text).split(",") if v.strip()]
+    except ValueError:
+        raise SystemExit(f"{flag}: expected positive integers, got {' '.join(map(str, values))!r}")
+    if any(b <= 0 for b in out):
+        raise SystemExit(f"{flag}: expected positive integers, got {' '.join(map(str, values))!r}")
+    return sorted(set(out))
+
+
+# ----------------------------------------------------------------------------- data
+
+def dataset(path: str | None):
+    """The dataset of --data, or the tiny preset (cached under ~/.cache/mindjax, generated once)."""
+    if path:
+        return load_dataset(path), path, False
+    try:
+        return load_dataset(CACHED_DATA), CACHED_DATA, False
+    except Exception:
+        pass
+    from mindjax.data.generate import generate
+
+    t0 = time.perf_counter()
+    log(f"no --data: generating the tiny preset into {CACHED_DATA} (one to two minutes)")
+    try:
+        os.makedirs(os.path.dirname(CACHED_DATA), exist_ok=True)
+        generate(CACHED_DATA, preset("tiny"), seed=0, workers=2, progress=False)
+        out = CACHED_DATA
+    except (FileExistsError, OSError) as e:
+        out = tempfile.mkdtemp(prefix="mindjax-bench-tiny-")
+        log(f"note: cannot use {CACHED_DATA} ({e}); generating into {out}")
+        generate(out, preset("tiny"), seed=0, workers=2, overwrite=True, progress=False)
+    log(f"dataset generated in {time.perf_counter() - t0:.0f} s")
+    return load_dataset(out), out, True
+
+
+# ----------------------------------------------------------------------------- the updates
+
+class Update:
+    """One stage's jitted update for a variant, size and batch, as run_stage builds it."""
+
+    def __init__(self, stage_name, variant, size, batch, ds, max_actions, seed=0):
+        overrides = {f"{stage_name}.batch_size": batch, "a2c.max_actions": max_actions}
+        self.cfg = cfg = load_config(variant, size=size, overrides=overrides, image_size=RESOLUTION)
+        self.stage = stage = STAGE_DEFS[stage_name]
+        self.agent = agent = Agent(cfg.agent)
+        self.ctx = ctx = StageContext(agent, cfg.stage(stage_name), CameraConfig(RESOLUTION, RESOLUTION),
+                                      path_length=int(ds.config.max_actions))
+        key = jax.random.key(seed)
+        self.state = template_state(stage, ctx, jax.random.fold_in(key, 1))
+        self.frozen = agent.init(key, stage.needed(variant))
+        update, _ = make_update(stage, ctx)
+        self.fn = jax.jit(update, donate_argnums=0)
+        self.data = StageData(ds, batch, seed, box_class=stage.needs_box_classes)
+        self.frames = stage.frames(ctx)
+        self.step = 0
+        self.metrics = []
+
+    def params(self):
+        return {**self.frozen, **self.state.params}
+
+    def next_batch(self, ahead=0):
+        """The batch of update `step + ahead` and the seconds it took to build."""
+        t0 = time.perf_counter()
+        b = block(self.data.batch_at(self.step + ahead))
+        return b, time.perf_counter() - t0
+
+    def run(self, batches):
+        for b in batches:
+            self.state, m = self.fn(self.state, self.frozen, b)
+            self.metrics.append(jax.device_get(m))  # the loop's sync point
+            self.step += 1
+        block(self.state)
+
+    def first_call(self):
+        b, _ = self.next_batch()
+        t0 = time.perf_counter()
+        self.run([b])
+        return time.perf_counter() - t0
+
+
+def timed_updates(u: Update, steps, repeats, baselines=None):
+    """Seconds per update in each of `repeats` repeats of `steps` updates (batches built before
+    the clock starts); `baselines` {name: callable}: each called once before each repeat and
+    timed too (interleaved: the same machine load for all). Returns (update times, {name: times},
+    loader times)."""
+    baselines = baselines or {}
+    upd, base, loader = [], {k: [] for k in baselines}, []
+    for _ in range(repeats):
+        for name, fn in baselines.items():
+            t0 = time.perf_counter()
+            fn()
+            base[name].append(time.perf_counter() - t0)
+        batches = []
+        for i in range(steps):
+            b, dt = u.next_batch(i)
+            batches.append(b)
+            loader.append(dt)
+        t0 = time.perf_counter()
+        u.run(batches)
+        upd.append((time.perf_counter() - t0) / steps)
+    return upd, base, loader
+
+
+# ----------------------------------------------------------------------------- env only
+
+def a2c_start(u: Update):
+    """The env, the reset states and T random actions of an a2c update's batch (its first batch)."""
+    env = rl.env_for(u.ctx)
+    b = u.data.batch_at(0)["batch"]
+    key = jax.random.key(0)
+    allowed = tuple(SPAWN_LEVELS.index(s) for s in u.ctx.config.spawn_levels)
+    eps = spawn_episodes(b, sample_levels(key, b, allowed))
+    ep = jax.jit(jax.vmap(make_episode))(eps.scene, eps.start_pose, eps.target_xy)
+    B = eps.start_pose.shape[0]
+    state = block(jax.jit(jax.vmap(env.reset))(jax.random.split(key, B), eps.scene, ep))
+    T = env.config.max_actions
+    rng = np.random.default_rng(0)
+    acts = jnp.asarray(rng.choice([FORWARD, FORWARD, TURN_LEFT, TURN_RIGHT], size=(T, B)), jnp.int32)
+    return env, state, block(acts)
+
+
+class EnvOnly:
+    """env.step of the a2c env, vmapped over the batch, T steps: in a lax.scan (one call), and
+    called step by step from Python as benchmarks/env_step.py does."""
+
+    def __init__(self, u: Update):
+        self.env, self.state, self.acts = a2c_start(u)
+        self.T, self.B = self.acts.shape
+        step = jax.vmap(self.env.step)
+
+        def rollout(state, acts):
+            def body(s, a):
+                s = step(s, a)
+                return s, s.reward
+            return jax.lax.scan(body, state, acts)  # the whole final state out: nothing is dead code
+
+        t0 = time.perf_counter()
+        self.scan = jax.jit(rollout)
+        block(self.scan(self.state, self.acts))
+        self.scan_compile_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        self.step = jax.jit(step)
+        block(self.step(self.state, self.acts[0]))
+        self.step_compile_s = time.perf_counter() - t0
+        self.acts_list = block(list(self.acts))
+        self.run_per_call()  # warm-up
+        self.times = {"scan": [], "per_call": []}  # every timed rollout, over all the configs
+
+    def run_scan(self):
+        block(self.scan(self.state, self.acts))
+
+    def run_per_call(self):
+        s = self.state
+        for a in self.acts_list:
+            s = self.step(s, a)
+        block(s)
+
+    def baselines(self):
+        """{name: callable} for timed_updates."""
+        return {"scan": self.run_scan, "per_call": self.run_per_call}
+
+    def record(self, times):
+        for k, v in times.items():
+            self.times[k].extend(v)
+
+    def summary(self):
+        n = self.B * self.T
+        scan_s, call_s = statistics.median(self.times["scan"]), statistics.median(self.times["per_call"])
+        return {
+            "steps": self.T, "batch": self.B,
+            "steps_per_s": n / scan_s, "rollout_s": scan_s, "ms_per_step": 1e3 * scan_s / self.T,
+            "scan_compile_s": self.scan_compile_s, "repeat_s": self.times["scan"],
+            "per_call": {"steps_per_s": n / call_s, "rollout_s": call_s,
+                         "ms_per_step": 1e3 * call_s / self.T, "compile_s": self.step_compile_s,
+                         "repeat_s": self.times["per_call"]},
+        }
+
+
+# ----------------------------------------------------------------------------- the measurements
+
+def bench_a2c(variant, size, batch, ds, args, env_only: EnvOnly):
+    u = Update("a2c", variant, size, batch, ds, args.max_actions)
+    compile_s = u.first_call()
+    u.metrics.clear()
+    upd, base, loader = timed_updates(u, args.steps, args.repeats, env_only.baselines())
+    env_only.record(base)
+    T = u.ctx.config.max_actions
+    update_s, env_s, call_s = statistics.median(upd), statistics.median(base["scan"]), statistics.median(base["per_call"])
+    ep_len = float(np.mean([m["episode_length"] for m in u.metrics]))
+    fps = u.frames / update_s
+    r = {
+        "env_frames_per_s": fps,
+        "env_share": env_s / update_s,
+        "network_share": 1.0 - env_s / update_s,
+        "ratio_vs_env_only": fps / (batch * T / env_s),
+        "ratio_vs_env_step_py": fps / (batch * T / call_s),
+        "goal_met": bool(fps / (batch * T / call_s) >= GOAL_RATIO),
+        "goal_met_vs_scan": bool(fps / (batch * T / env_s) >= GOAL_RATIO),
+        "update_s": update_s,
+        "updates_per_s": 1.0 / update_s,
+        "compile_s": compile_s,
+        "frames_per_update": u.frames,
+        "env_only_s": env_s,
+        "env_only_steps_per_s": batch * T / env_s,
+        "env_step_py_s": call_s,
+        "env_step_py_steps_per_s": batch * T / call_s,
+        "episode_length": ep_len,
+        "active_share": ep_len / T,
+        "active_env_frames_per_s": fps * ep_len / T,
+        "loader_s": statistics.median(loader),
+        "repeat_s": upd,
+        "env_only_repeat_s": base["scan"],
+        "env_step_py_repeat_s": base["per_call"],
+        "return": float(np.mean([m["return"] for m in u.metrics])),
+    }
+    return r, u
+
+
+def bench_bc(variant, size, batch, ds, args):
+    u = Update("bc", variant, size, batch, ds, args.max_actions)
+    compile_s = u.first_call()
+    built = [u.next_batch(i) for i in range(args.steps * args.repeats)]  # no baseline: batches up front
+    loader = [dt for _, dt in built]
+    chunks = iter([[b for b, _ in built[i:i + args.steps]] for i in range(0, len(built), args.steps)])
+    total_s, totals = median_seconds(lambda: u.run(next(chunks)), args.repeats)
+    update_s, upd = total_s / args.steps, [t / args.steps for t in totals]
+    return {
+        "env_frames_per_s": u.frames / update_s,
+        "update_s": update_s,
+        "updates_per_s": 1.0 / update_s,
+        "compile_s": compile_s,
+        "frames_per_update": u.frames,
+        "window": u.ctx.config.window,
+        "loader_s": statistics.median(loader),
+        "repeat_s": upd,
+    }
+
+
+def per_step_parts(u: Update, env_only: EnvOnly, repeats):
+    """ms per call of each part of one rollout step, at the update's batch, each jitted alone
+    (unfused, one dispatch per call: estimates, not a partition of the rollout). Repeats
+    interleaved over the parts."""
+    agent, params = u.agent, u.params()
+    b = u.data.batch_at(0)["batch"]
+    rgb = env_only.state.obs.rgb
+    q = block(jax.jit(agent.encode_question)(params, b.tokens, b.token_mask))
+    carry = agent.initial_carry(rgb.shape[:1])
+    key = jax.random.key(3)
+    T = env_only.T
+    carry1, out = jax.jit(agent.act)(params, key, carry, rgb, q)  # a carry with a frame in its buffer
+    parts = {
+        "env_step": (env_only.step, (env_only.state, env_only.acts[0])),
+        "act": (jax.jit(agent.act), (params, key, carry, rgb, q)),
+        "perception": (jax.jit(agent.features), (params, rgb)),
+        "answer": (jax.jit(agent.answer), (params, carry1, b.tokens, b.token_mask)),
+    }
+    if agent.config.uses_mind:
+        parts["vae_encode"] = (jax.jit(agent.code), (params, rgb))
+        parts["planned_reward"] = (jax.jit(agent.answer_with_mental_image),
+                                   (params, carry1, out.imagined, b.tokens, b.token_mask))
+        parts["vae_decode"] = (jax.jit(agent.mental_image), (params, out.imagined))
+    runs = {}
+    for name, (fn, a) in parts.items():
+        block(fn(*a))
+
+        def run(fn=fn, a=a):
+            out = None
+            for _ in range(T):
+                out = fn(*a)
+            block(out)
+
+        runs[name] = run
+    times = {k: [] for k in runs}
+    for _ in range(repeats):
+        for name, run in runs.items():
+            t0 = time.perf_counter()
+            run()
+            times[name].append(time.perf_counter() - t0)
+    return {k: 1e3 * statistics.median(v) / T for k, v in times.items()}
+
+
+def bench_breakdown(u: Update, env_only: EnvOnly, args):
+    """Where an a2c update's time goes, measured in one interleaved loop: the env-only rollout,
+    the rollout alone (stage.prepare, jitted), for MIND the rollout without the planned reward
+    r_m, and the update; then each part of a step, jitted alone."""
+    ctx, stage = u.ctx, u.stage
+    key = jax.random.key(5)
+
+    def prepare_fn(c):
+        return jax.jit(lambda params, batch, key, extra: stage.prepare(c, params, batch, key, extra))
+
+    preps = {"rollout": prepare_fn(ctx)}
+    if u.agent.config.uses_mind and ctx.config.rewards.use_planned:
+        no_rm = dataclasses.replace(ctx.config, rewards=dataclasses.replace(ctx.config.rewards, use_planned=False))
+        preps["rollout_without_r_m"] = prepare_fn(dataclasses.replace(ctx, config=no_rm))
+    b, _ = u.next_batch()
+    compile_s = {}
+    for name, fn in preps.items():
+        t0 = time.perf_counter()
+        block(fn(u.params(), b, key, u.state.extra))
+        compile_s[name] = time.perf_counter() - t0
+    times = {k: [] for k in ("env_only", *preps, "update")}
+    for i in range(args.repeats):  # interleaved: the same machine load for all
+        b, _ = u.next_batch()
+        t0 = time.perf_counter()
+        env_only.run_scan()
+        times["env_only"].append(time.perf_counter() - t0)
+        params = u.params()  # the update donates the state: its current parameters each time
+        for name, fn in preps.items():
+            t0 = time.perf_counter()
+            block(fn(params, b, jax.random.fold_in(key, i), u.state.extra))
+            times[name].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        u.run([b])
+        times["update"].append(time.perf_counter() - t0)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    upd = med["update"]
+    measured = {
+        "env_s": med["env_only"],
+        "rollout_networks_s": med["rollout"] - med["env_only"],  # agent.act + QA (+ r_m) inside the rollout
+        "loss_grad_adam_s": upd - med["rollout"],
+    }
+    if "rollout_without_r_m" in med:
+        measured["planned_reward_s"] = med["rollout"] - med["rollout_without_r_m"]
+    parts = per_step_parts(u, env_only, args.repeats)
+    T = env_only.T
+    out = {
+        "update_s": upd,
+        "rollout_s": med["rollout"],
+        **({"rollout_without_r_m_s": med["rollout_without_r_m"]} if "rollout_without_r_m" in med else {}),
+        "measured_s": measured,
+        "measured_share_of_update": {k: v / upd for k, v in measured.items()},
+        "rollout_share": med["rollout"] / upd,
+        "compile_s": compile_s,
+        "repeat_s": times,
+        "per_step_ms": parts,
+        "per_update_s": {k: T * v / 1e3 for k, v in parts.items()},
+        "share_of_update": {k: T * v / 1e3 / upd for k, v in parts.items()},
+        "parts_in_rollout": ["env_step", "act", "answer"] + (["planned_reward"] if "planned_reward" in parts else []),
+    }
+    out["parts_sum_s"] = sum(out["per_update_s"][k] for k in out["parts_in_rollout"])
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--json", default=None, help="write the JSON here (it is printed to stdout as well)")
+    p.add_argument("--data", default=None, help="dataset folder (default: the tiny preset, generated once and cached)")
+    p.add_argument("--batches", nargs="+", default=["16", "64"], help="a2c batch sizes (default 16 64)")
+    p.add_argument("--bc-batches", nargs="+", default=None, help="bc batch sizes (default: --batches)")
+    p.add_argument("--breakdown-batches", nargs="*", default=["16"],
+                   help="batches of the rollout / per-part breakdown (default 16; none to skip)")
+    p.add_argument("--variants", nargs="+", default=["pacman", "mind"], choices=["pacman", "mind", "blindfold"])
+    p.add_argument("--sizes", nargs="+", default=["paper"], choices=["paper", "small"],
+                   help="agent sizes (default paper; 'small' goes under 'small' in the JSON)")
+    p.add_argument("--max-actions", type=int, default=50, help="a2c.max_actions T of the rollout (default 50, the config's)")
+    p.add_argument("--steps", type=int, default=1, help="updates per timed repeat (default 1)")
+    p.add_argument("--repeats", type=int, default=3, help="timed repeats, median reported (default 3)")
+    p.add_argument("--no-bc", action="store_true", help="skip the bc stage")
+    args = p.parse_args(argv)
+    if args.steps <= 0 or args.repeats <= 0 or args.max_actions <= 0:
+        raise SystemExit("--steps, --repeats and --max-actions must be positive")
+    batches = parse_ints(args.batches, "--batches")
+    bc_batches = [] if args.no_bc else parse_ints(args.bc_batches or args.batches, "--bc-batches")
+    breakdown = parse_ints(args.breakdown_batches, "--breakdown-batches") if args.breakdown_batches else []
+    enable_compilation_cache()
+
+    t_start = time.perf_counter()
+    ds, data_path, generated = dataset(args.data)
+    result = {
+        "environment": environment(),
+        "settings": {
+            "resolution": f"{RESOLUTION}x{RESOLUTION}", "max_actions": args.max_actions, "batches": batches,
+            "bc_batches": bc_batches, "breakdown_batches": breakdown, "variants": args.variants,
+            "sizes": args.sizes, "steps": args.steps, "repeats": args.repeats,
+            "compilation_cache": jax.config.jax_compilation_cache_dir,
+        },
+        "dataset": {"path": data_path, "preset": ds.config.preset, "generated_now": generated,
+                    "train_questions": len(ds["train"]), "max_actions": int(ds.config.max_actions)},
+        "env_only": {}, "a2c": {}, "bc": {}, "breakdown": {},
+    }
+    env_only = {}
+    for size in args.sizes:
+        out = result if size == "paper" else result.setdefault(size, {"a2c": {}, "bc": {}, "breakdown": {}})
+        for variant in args.variants:
+            for b in batches:
+                t0 = time.perf_counter()
+                if b not in env_only:
+                    env_only[b] = EnvOnly(Update("a2c", variant, size, b, ds, args.max_actions))
+                r, u = bench_a2c(variant, size, b, ds, args, env_only[b])
+                out["a2c"].setdefault(variant, {})[str(b)] = r
+                log(f"a2c {size} {variant} B={b}: {r['env_frames_per_s']:.0f} env frames/s "
+                    f"({r['update_s']:.2f} s/update), env-only {r['env_only_steps_per_s']:.0f} steps/s, "
+                    f"env share {r['env_share']:.2f}, active {r['active_share']:.2f}, "
+                    f"compile {r['compile_s']:.1f} s [{time.perf_counter() - t0:.0f} s]")
+                if b in breakdown:
+                    t0 = time.perf_counter()
+                    d = out["breakdown"].setdefault(variant, {})[str(b)] = bench_breakdown(u, env_only[b], args)
+                    log(f"  breakdown of {d['update_s']:.2f} s: rollout {d['rollout_s']:.2f} s; "
+                        + ", ".join(f"{k} {v:.2f}" for k, v in d["measured_s"].items())
+                        + "; per step ms " + ", ".join(f"{k} {v:.1f}" for k, v in d["per_step_ms"].items())
+                        + f" [{time.perf_counter() - t0:.0f} s]")
+                del u
+            for b in bc_batches:
+                t0 = time.perf_counter()
+                r = out["bc"].setdefault(variant, {})[str(b)] = bench_bc(variant, size, b, ds, args)
+                log(f"bc {size} {variant} B={b}: {r['env_frames_per_s']:.0f} frames/s ({r['update_s']:.2f} s/update), "
+                    f"compile {r['compile_s']:.1f} s [{time.perf_counter() - t0:.0f} s]")
+
+    for b, e in env_only.items():
+        result["env_only"][str(b)] = e.summary()
+    goal = {}
+    for key, out in [("paper", result)] + [(s, result[s]) for s in args.sizes if s != "paper"]:
+        for variant, per_b in out["a2c"].items():
+            for b, r in per_b.items():
+                goal[f"{key}/{variant}/{b}"] = {"ratio_vs_env_step_py": r["ratio_vs_env_step_py"],
+                                                "ratio_vs_env_only": r["ratio_vs_env_only"], "met": r["goal_met"]}
+    result["goal"] = {"ratio": GOAL_RATIO, "against": "the env-only per-call rollout timed next to each update "
+                      "(benchmarks/env_step.py's way; env_step_py_steps_per_s of each config)",
+                      "per_config": goal, "all_met": bool(goal) and all(g["met"] for g in goal.values())}
+    result["notes"] = [
+        "a2c env frames per update = batch * max_actions: every env is stepped and rendered at each lockstep step, "
+        "a finished episode stays frozen but is still computed; active_share = mean episode_length / max_actions",
+        "fresh (untrained) weights: the throughput is that of trained ones, but episodes end early "
+        "(the stop action is sampled), so active_share is low",
+        "env_share = env-only rollout (lax.scan of vmapped env.step, same houses, batch and length) / a2c update, "
+        "repeats interleaved; ratio_vs_env_only equals env_share by construction",
+        "env-only per_call = benchmarks/env_step.py's way (compiled vmapped env.step called per step from Python), "
+        "on the dataset's houses, timed next to each update; the goal is checked against it (goal_met), "
+        "and against the scan (goal_met_vs_scan)",
+        "breakdown.per_step_ms: each part jitted alone (unfused, one dispatch per call): estimates; "
+        "breakdown.measured_s are differences of whole rollouts / updates timed in one interleaved loop",
+        "compile_s = the first call's wall time (trace + compile + one run); with the persistent compilation cache "
+        "a rerun reads the executable from it",
+        "the machine may be shared: compare numbers of one run only (baselines are in the same process)",
+    ]
+    result["total_s"] = time.perf_counter() - t_start
+    write_json(args.json, result)
+
+
+if __name__ == "__main__":
+    main()
