@@ -106,6 +106,13 @@ class EQAEnv:
         self.config = config
         self.physics = Physics(config.physics)
 
+    # two envs of one config are the same env (so jit's static-argument cache reuses compilations)
+    def __eq__(self, other):
+        return type(other) is type(self) and other.config == self.config
+
+    def __hash__(self):
+        return hash((type(self), self.config))
+
     @property
     def num_actions(self) -> int:
         return NUM_ACTIONS

@@ -20,6 +20,7 @@ checkpoints, resume, the NaN guard, progress and the summary.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import os
 import sys
@@ -194,6 +195,14 @@ def frozen_params(stage: Stage, cfg: TrainConfig, camera, run_path: str, init_fr
 
 # ----------------------------------------------------------------------------- the loop
 
+@functools.lru_cache(maxsize=32)
+def _jitted_update(stage_name: str, ctx: StageContext, devices: tuple):
+    """One jitted update per (stage, context, devices) in a process, so that runs of the same
+    stage and config (seeds, experiments) reuse its compilation."""
+    update_fn, _ = make_update(STAGE_DEFS[stage_name], ctx)
+    return DataParallel(list(devices)).jit(update_fn, donate_argnums=(0,))
+
+
 def _progress(total, initial, desc, quiet):
     if quiet:
         return None
@@ -240,8 +249,7 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         step0 = int(step0 or 0)
         rd.truncate_metrics(step0 if step0 else None, stage_name)
         state = dp.replicate(state)
-        update_fn, _ = make_update(stage, ctx)
-        update = dp.jit(update_fn, donate_argnums=(0,))
+        update = _jitted_update(stage_name, ctx, tuple(dp.mesh.devices.flat))
         batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
                             questions=scfg.questions)
         bar = _progress(scfg.steps, step0, f"{stage_name}", quiet)
@@ -252,11 +260,12 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         for step in range(step0, scfg.steps):
             state, metrics = update(state, frozen, dp.shard(batches.batch_at(step)))
             metrics = jax.device_get(metrics)
-            # the gradient's norm too: a finite loss with a NaN/inf gradient makes NaN parameters,
-            # which must not be checkpointed as the last good state
             losses = {k: v for k, v in metrics.items() if "loss" in k or k in ("recon", "kl", "nll", "ce", "rgb",
-                                                                              "depth", "semantic", "grad_norm")}
+                                                                              "depth", "semantic")}
             check_finite(losses, step + 1)
+            # then the gradient: a finite loss with a NaN/inf gradient has just made the parameters
+            # NaN, and they must not be checkpointed as the last good state
+            check_finite({"grad_norm": metrics["grad_norm"]}, step + 1)
             n_log += 1
             done = step + 1
             last = metrics
