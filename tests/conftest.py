@@ -17,3 +17,66 @@ from hypothesis import settings  # noqa: E402
 # since the first call of a jitted function compiles.
 settings.register_profile("mindjax", derandomize=True, deadline=None, print_blob=True)
 settings.load_profile("mindjax")
+
+
+# ----------------------------------------------------------------------------- shared fixtures
+
+import contextlib  # noqa: E402
+import fcntl  # noqa: E402
+import shutil  # noqa: E402
+
+import pytest  # noqa: E402
+
+
+def _shared_root(tmp_path_factory):
+    """A folder every pytest-xdist worker of this session sees (the session's base temp)."""
+    base = tmp_path_factory.getbasetemp()
+    return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+
+
+@contextlib.contextmanager
+def _locked(path):
+    with open(str(path) + ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _build_once(tmp_path_factory, name, build):
+    """`build(path)` once per test session: the first worker to take the lock builds, the others
+    wait and read. A build that failed half-way is removed and tried again by the next taker."""
+    out = _shared_root(tmp_path_factory) / name
+    done = out.parent / (name + ".built")  # beside it: the dataset folder holds only its own files
+    with _locked(out):
+        if not done.exists():
+            if out.exists():
+                shutil.rmtree(out)
+            build(out)
+            done.touch()
+    return out
+
+
+@pytest.fixture(scope="session")
+def tiny(tmp_path_factory):
+    """The tiny preset dataset (seed 0), generated once per test session and shared by the xdist
+    workers. Tests only read it (copy it to damage it)."""
+    from mindjax.data import preset
+    from mindjax.data.generate import generate
+
+    def build(out):
+        generate(str(out), preset("tiny"), seed=0, workers=1, progress=False, overwrite=True)
+
+    return str(_build_once(tmp_path_factory, "mindjax_data_tiny", build))
+
+
+@pytest.fixture(scope="session")
+def mind_run(tmp_path_factory, tiny):
+    """A run folder of the small `mind` agent where every stage was trained once, in order
+    (tests/train_helpers.py: RUN_STEPS, run_overrides), logged at every update. Later tests read
+    its metrics and use it as `init_from` for their frozen models; they never write into it."""
+    import train_helpers as th
+
+    return str(_build_once(tmp_path_factory, "mindjax_run_mind",
+                           lambda out: th.build_run(tiny, out, th.run_config("mind"))))

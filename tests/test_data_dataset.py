@@ -1,7 +1,8 @@
 """The generated dataset: splits, expert replay, spawns, determinism and resume, the on-disk
 format and its checks, the stats command and the training loader.
 
-One tiny dataset is generated per module (about a minute on two cores); every test reads it.
+One tiny dataset is generated per test session (the `tiny` fixture of conftest.py, about a
+minute on two cores); every test reads it.
 """
 
 import json
@@ -22,25 +23,6 @@ from mindjax.data.stats import dataset_stats
 from mindjax.scenes import generate_house
 from mindjax.sim.camera import render
 from mindjax.sim.env import EQAEnv, Episode
-
-
-@pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """The tiny preset, generated once per test session: pytest-xdist workers share one copy
-    (the first to take the lock generates it, the others wait and read it)."""
-    import fcntl
-
-    base = tmp_path_factory.getbasetemp()
-    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
-    out = str(root / "mindjax_data_tiny")
-    with open(str(root / "mindjax_data_tiny.lock"), "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        try:
-            if not os.path.exists(os.path.join(out, "manifest.json")):
-                generate(out, preset("tiny"), seed=0, workers=1, progress=False, overwrite=True)
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
-    return out
 
 
 @pytest.fixture(scope="module")

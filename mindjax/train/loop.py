@@ -196,10 +196,11 @@ def frozen_params(stage: Stage, cfg: TrainConfig, camera, run_path: str, init_fr
 # ----------------------------------------------------------------------------- the loop
 
 @functools.lru_cache(maxsize=32)
-def _jitted_update(stage_name: str, ctx: StageContext, devices: tuple):
+def _jitted_update(stage: Stage, ctx: StageContext, devices: tuple):
     """One jitted update per (stage, context, devices) in a process, so that runs of the same
-    stage and config (seeds, experiments) reuse its compilation."""
-    update_fn, _ = make_update(STAGE_DEFS[stage_name], ctx)
+    stage and config (seeds, experiments) reuse its compilation. Keyed by the Stage itself, not
+    its name: a Stage with another loss or prepare under the same name gets its own update."""
+    update_fn, _ = make_update(stage, ctx)
     return DataParallel(list(devices)).jit(update_fn, donate_argnums=(0,))
 
 
@@ -249,7 +250,7 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         step0 = int(step0 or 0)
         rd.truncate_metrics(step0 if step0 else None, stage_name)
         state = dp.replicate(state)
-        update = _jitted_update(stage_name, ctx, tuple(dp.mesh.devices.flat))
+        update = _jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
         batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
                             questions=scfg.questions)
         bar = _progress(scfg.steps, step0, f"{stage_name}", quiet)

@@ -1,0 +1,303 @@
+"""The seven training stages end to end on the tiny dataset: losses fall, the BC curriculum, stage
+order, the agent variants, the reward switches, and the rewards of a scripted rollout.
+
+Most tests read one fixture run (`mind_run`, tests/conftest.py): the small `mind` agent trained
+through every stage once, in order, logged at every update. Compiling the updates is what
+costs; a test that trains again reuses a config already compiled where it can.
+"""
+
+import dataclasses
+import functools
+import math
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import train_helpers as th
+from mindjax.data import load_dataset
+from mindjax.train.agent import Agent
+from mindjax.train.bc import curriculum_update
+from mindjax.train.checkpoint import TrainState
+from mindjax.train.config import BCStageConfig, STAGES
+from mindjax.train.episodes import run_episodes, spawn_episodes
+from mindjax.train.loop import (
+    STAGE_DEFS, StageData, StageOrderError, camera_for, frozen_params, load_stage_params, run_stage, template_state,
+)
+from mindjax.train.parallel import DataParallel
+from mindjax.train.rewards import RewardConfig
+from mindjax.train.stage import StageContext, make_update
+from mindjax.sim.env import EnvConfig, EQAEnv
+
+
+@pytest.fixture(scope="module")
+def ds(tiny):
+    return load_dataset(tiny)
+
+
+def _series(run, stage, key):
+    return np.array([r[key] for r in th.metrics(run, stage)], np.float64)
+
+
+# ----------------------------------------------------------------------------- first what needs no fixture run
+# (an xdist worker runs these while the other one trains the fixture run)
+
+
+def _jit_curriculum(cfg, max_level):
+    return jax.jit(lambda extra, acc, step: curriculum_update(extra, acc, step, cfg, max_level))
+
+
+def _extra(level, s=0.0, c=0):
+    return {"level": jnp.int32(level), "acc_sum": jnp.float32(s), "acc_count": jnp.int32(c)}
+
+
+def test_curriculum_update_rule():
+    cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.8, check_every=3)
+    upd = _jit_curriculum(cfg, max_level=17)
+    e = _extra(5)
+    # steps 1, 2: folded into the window, no check
+    for step, acc in ((1, 1.0), (2, 1.0)):
+        e, mastered = upd(e, jnp.float32(acc), jnp.int32(step))
+        assert not bool(mastered) and int(e["level"]) == 5
+    assert int(e["acc_count"]) == 2 and float(e["acc_sum"]) == 2.0
+    # step 3 checks: mean(1, 1, 0.4) = 0.8 >= 0.8 -> back off 5 actions; the window is reset
+    e, mastered = upd(e, jnp.float32(0.4), jnp.int32(3))
+    assert bool(mastered) and int(e["level"]) == 10
+    assert int(e["acc_count"]) == 0 and float(e["acc_sum"]) == 0.0
+    # next window: mean(1, 1, 0.3) < 0.8 -> stays, window reset all the same
+    for step, acc in ((4, 1.0), (5, 1.0), (6, 0.3)):
+        e, mastered = upd(e, jnp.float32(acc), jnp.int32(step))
+    assert not bool(mastered) and int(e["level"]) == 10 and int(e["acc_count"]) == 0 and float(e["acc_sum"]) == 0.0
+    # a perfect accuracy only counts at a check step
+    e, mastered = upd(e, jnp.float32(1.0), jnp.int32(7))
+    assert not bool(mastered) and int(e["level"]) == 10
+    # mastered twice more: 15, then capped at max_level 17 (not 20), and it stays there
+    levels = []
+    for step in range(8, 16):
+        e, mastered = upd(e, jnp.float32(1.0), jnp.int32(step))
+        levels.append(int(e["level"]))
+    assert levels == [10, 15, 15, 15, 17, 17, 17, 17]
+    assert e["level"].dtype == jnp.int32 and e["acc_sum"].dtype == jnp.float32 and e["acc_count"].dtype == jnp.int32
+
+
+def test_curriculum_runs_under_vmap():
+    cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.5, check_every=1)
+    e = {"level": jnp.array([5, 5, 195]), "acc_sum": jnp.zeros(3), "acc_count": jnp.zeros(3, jnp.int32)}
+    new, mastered = jax.vmap(lambda x, a: curriculum_update(x, a, jnp.int32(1), cfg, 200))(e, jnp.array([0.4, 0.6, 0.9]))
+    np.testing.assert_array_equal(new["level"], [5, 10, 200])
+    np.testing.assert_array_equal(mastered, [False, True, True])
+
+
+def test_stage_out_of_order_names_the_missing_stage(tiny, tmp_path):
+    cfg = th.run_config("mind")
+    with pytest.raises(StageOrderError, match="'perception'"):
+        run_stage("bc", tiny, str(tmp_path / "fresh"), cfg, steps=2, quiet=True)
+    with pytest.raises(StageOrderError, match="'vae'"):
+        run_stage("imagery", tiny, str(tmp_path / "fresh"), cfg, steps=2, quiet=True)
+
+
+def test_blindfold_bc_needs_no_perception(tiny, tmp_path):
+    cfg = th.run_config("blindfold")
+    run = tmp_path / "blind"
+    entry = run_stage("bc", tiny, str(run), cfg, steps=3, quiet=True)
+    assert entry["final_step"] == 3 and math.isfinite(entry["final_losses"]["loss"])
+    assert list(th.summary(run)) == ["bc"]
+
+
+def test_expert_rollout_rewards(ds):
+    """An expert-driven rollout from T-10: r_f at the last step is exactly 1 + lambda_f max(N_max - n, 0)
+    for a right answer and 0 for a wrong one (and 0 at every other step); r_p sums to d_0 - d_T."""
+    cfg = th.run_config("pacman")
+    agent = Agent(cfg.agent)
+    params = agent.init(jax.random.key(3))
+    T = 16
+    env = EQAEnv(EnvConfig(camera=camera_for(cfg.agent), max_actions=T))
+    batch = StageData(ds, 4, seed=0).batch_at(0)["batch"]
+    eps = spawn_episodes(batch, jnp.zeros(4, jnp.int32))  # T-10
+    # 0.25: the products are exact in float32; N_max 8 lies inside the expert's episode lengths here
+    # (1 to 9 actions), so both sides of max(N_max - n, 0) are taken
+    rewards = RewardConfig(lambda_f=0.25, n_max=8)
+    roll = jax.jit(functools.partial(run_episodes, agent, env, rewards=rewards, driver="expert"))
+    key = jax.random.key(4)
+    first = roll(params, key, eps)
+    # the answers the agent gives; make items 0 and 2 right, 1 and 3 wrong (the expert's path does
+    # not depend on the answer, so the rollout repeats exactly)
+    said = np.argmax(np.asarray(first.final_logits), -1)
+    A = cfg.agent.qa.num_answers
+    answer = np.where(np.arange(4) % 2 == 0, said, (said + 1) % A)
+    traj = jax.device_get(roll(params, key, dataclasses.replace(eps, answer=jnp.asarray(answer, jnp.int32))))
+    np.testing.assert_array_equal(traj.actions, jax.device_get(first.actions))
+    valid = np.asarray(eps.valid)
+    assert valid.all()
+    np.testing.assert_array_equal(traj.correct, [True, False, True, False])
+
+    n = np.asarray(traj.n_actions)
+    done = np.asarray(traj.done)
+    assert (done.sum(0) == 1).all(), "every episode ends exactly once"
+    assert traj.stopped.all() and (n < T).all(), "the expert stops from T-10 within the budget"
+    bonus = np.float32(1) + np.float32(0.25) * np.maximum(np.float32(rewards.n_max) - n.astype(np.float32), 0)
+    want = np.where(np.asarray(traj.correct), bonus, np.float32(0))
+    last = np.argmax(done, 0)
+    np.testing.assert_array_equal(last + 1, n)
+    np.testing.assert_array_equal(traj.r_f[last, np.arange(4)], want)  # exactly
+    assert (np.where(done, 0.0, traj.r_f) == 0).all()
+    assert (traj.r_m == 0).all()  # a scripted navigator takes no planner steps
+    # progressive reward: the geodesic distances telescope
+    d = np.asarray(traj.dist)
+    np.testing.assert_allclose(traj.r_p.sum(0), d[0] - d[n, np.arange(4)], rtol=1e-5, atol=1e-5)
+    assert (traj.r_p[~np.asarray(traj.active)] == 0).all()
+    assert (d[0] >= d[n, np.arange(4)]).all() and (d[0] > d[n, np.arange(4)]).any(), "the expert comes closer"
+
+
+# ----------------------------------------------------------------------------- the fixture run
+
+
+def test_every_stage_logged_each_update_once_and_checkpointed(mind_run):
+    summary = th.summary(mind_run)
+    assert sorted(summary) == sorted(STAGES)
+    for s in STAGES:
+        recs = th.metrics(mind_run, s)
+        assert [r["step"] for r in recs] == list(range(1, th.RUN_STEPS[s] + 1)), s
+        assert summary[s]["final_step"] == th.RUN_STEPS[s]
+        assert all(r["frames_per_s"] > 0 for r in recs)
+        assert os.path.isdir(os.path.join(mind_run, "checkpoints", s, str(th.RUN_STEPS[s]))), s
+    # every stage trains its own models: no two stages end with the same parameters
+    assert len({summary[s]["params_sha256"] for s in STAGES}) == len(STAGES)
+
+
+# the supervised stages whose loss falls visibly on fresh batches within 20 updates: the mean of
+# the first 4 logged losses against the last 4. The margins are about half of the smallest drop
+# over seeds 0-2 (perception 0.91, imagery 1.74, qa 0.57, bc 0.17).
+@pytest.mark.parametrize("stage,drop", [("perception", 0.45), ("imagery", 0.8), ("qa", 0.28), ("bc", 0.08)])
+def test_logged_loss_decreases(mind_run, stage, drop):
+    loss = _series(mind_run, stage, "loss")
+    assert np.isfinite(loss).all()
+    first, last = loss[:4].mean(), loss[-4:].mean()
+    assert last < first - drop, (stage, first, last, loss.round(3).tolist())
+
+
+def _fixed_batch_updates(ds, run, stage, cfg, n, batch_index=0):
+    """`n` updates of `stage` on the run's first batch with the update's randomness held fixed
+    (state.step reset to 0 before each: the same frames, noise and rollout keys), jitted exactly as
+    run_stage does (so a compiled update of the run is reused). Starts from what run_stage would."""
+    st = STAGE_DEFS[stage]
+    ctx = StageContext(Agent(cfg.agent), cfg.stage(stage), camera_for(cfg.agent), path_length=int(ds.config.max_actions))
+    dp = DataParallel()
+    frozen = dp.replicate(frozen_params(st, cfg, ctx.camera, run, None))
+    update_fn, optimizer = make_update(st, ctx)
+    state = template_state(st, ctx, jax.random.fold_in(jax.random.key(0), 1))
+    if st.init_from:
+        start = load_stage_params([run], st.init_from, cfg, ctx.camera, st.trains)
+        state = TrainState.create(start, optimizer, state.key, extra=state.extra)
+    state = dp.replicate(state)
+    update = dp.jit(update_fn, donate_argnums=(0,))
+    batch = dp.shard(StageData(ds, ctx.config.batch_size, 0, box_class=st.needs_box_classes).batch_at(batch_index))
+    out = []
+    for _ in range(n):  # (the state is donated: a new step array each time)
+        state, m = update(state.replace(step=dp.replicate(jnp.int32(0))), frozen, batch)
+        out.append(jax.device_get(m))
+    return out
+
+
+def test_vae_loss_decreases_on_a_fixed_batch(ds, mind_run):
+    # The VAE's logged loss cannot show it: the reconstruction error is a sum over 64x64x3 pixels
+    # whose value swings by +-40% from one batch of 4 frames to the next, while 20 updates on fresh
+    # frames gain a few percent (the code first collapses to the mean image); over seeds 0-2 the
+    # last logged losses were even higher than the first. On one batch, with the update's
+    # randomness fixed, the same update (the run's config, lr 1e-3) must fit it: every update
+    # lowers the loss, by 25-45% over 24 updates on the first 4 batches.
+    ms = _fixed_batch_updates(ds, mind_run, "vae", th.run_config("mind"), 24)
+    loss = np.array([m["loss"] for m in ms])
+    assert np.isfinite(loss).all()
+    assert (np.diff(loss) < 0).all(), loss.round(1).tolist()
+    assert loss[-3:].mean() < 0.85 * loss[:3].mean(), loss.round(1).tolist()
+
+
+# what an a2c update's rollout reports: equal values at two updates mean the same episodes
+EPISODE_KEYS = ("return", "r_p", "r_m", "r_f", "episode_length", "stop_rate", "d_T")
+
+
+def test_a2c_value_loss_decreases_on_a_fixed_batch(ds, mind_run):
+    # The actor-critic loss is no quantity that must fall: the policy term moves with the sampled
+    # episodes and its sign with the advantages, and over the run's fresh batches of 4 episodes
+    # not even the value loss falls reliably. What must fall is the critic's regression on fixed
+    # episodes: one batch, the rollout's randomness fixed. The episodes then stay the same until
+    # the updated policy samples another action somewhere (after ~10 updates at lr 1e-3); while
+    # they do, every update lowers the value loss.
+    ms = _fixed_batch_updates(ds, mind_run, "a2c", th.run_config("mind"), 12)
+    v = np.array([m["value_loss"] for m in ms])
+    assert np.isfinite(v).all() and v[0] > 0
+    same = 1
+    while same < len(ms) and all(ms[same][k] == ms[0][k] for k in EPISODE_KEYS):
+        same += 1
+    assert same >= 6, f"the episodes changed after {same} updates"
+    assert (np.diff(v[:same]) < 0).all(), v.round(4).tolist()
+    assert v[same - 1] < 0.9 * v[0], v.round(4).tolist()
+
+
+def test_rl_stages_move_the_policy_with_finite_metrics(mind_run):
+    # a2c and reinforce: the rollouts' returns are too noisy over a few updates of 4 episodes for any
+    # loss to fall reliably (see above); what must hold is that they start from bc's navigator and
+    # change it, log finite values, and that their bookkeeping is exact.
+    summary = th.summary(mind_run)
+    for s in ("a2c", "reinforce"):
+        assert summary[s]["params_sha256"] != summary["bc"]["params_sha256"]
+        recs = th.metrics(mind_run, s)
+        for r in recs:
+            for k, v in r.items():
+                if k not in ("stage", "step"):
+                    assert v is not None and math.isfinite(v), (s, r["step"], k, v)
+            # per-episode sums: return = r_p + r_m + r_f
+            assert r["return"] == pytest.approx(r["r_p"] + r["r_m"] + r["r_f"], abs=1e-5)
+            assert 0 < r["episode_length"] <= 12 and 0 <= r["stop_rate"] <= 1
+    # mind's planned reward is on: r_m is the QA model's answer probability gain, small but not 0
+    assert any(r["r_m"] != 0.0 for r in th.metrics(mind_run, "a2c"))
+    # REINFORCE's baseline: the first update sets it to the mean return of the steps, then b <- 0.9 b + 0.1 mean
+    rec = th.metrics(mind_run, "reinforce")
+    b = None
+    for r in rec:
+        m = np.float32(r["mean_return_step"])
+        b = m if b is None else np.float32(0.9) * b + np.float32(0.1) * m
+        assert r["baseline"] == pytest.approx(float(b), rel=1e-5, abs=1e-6)
+
+
+def test_bc_curriculum_in_a_run(tiny, mind_run, tmp_path):
+    # master_accuracy 0.01, a check every 2 updates: every check masters the level
+    cfg = th.run_config("mind", **th.BC_CURRICULUM)
+    entry = run_stage("bc", tiny, str(tmp_path / "run"), cfg, steps=6, quiet=True, init_from=mind_run)
+    assert _series(tmp_path / "run", "bc", "curriculum_level").tolist() == [5, 10, 10, 15, 15, 20]
+    assert _series(tmp_path / "run", "bc", "mastered").tolist() == [0, 1, 0, 1, 0, 1]
+    assert entry["curriculum_level"] == 20
+    # the fixture's bc (master_accuracy 1.0, one check at update 20) stays at the first level
+    assert set(_series(mind_run, "bc", "curriculum_level")) == {5.0}
+    assert _series(mind_run, "bc", "mastered").tolist() == [0.0] * th.RUN_STEPS["bc"]
+    assert th.summary(mind_run)["bc"]["curriculum_level"] == 5
+
+
+# ----------------------------------------------------------------------------- variants and reward switches
+
+
+def test_pacman_bc_then_a2c_has_no_planned_reward(tiny, mind_run, tmp_path):
+    cfg = th.run_config("pacman")
+    run = tmp_path / "pacman"
+    # pacman reads only the perception and QA models of the mind run (their configs are the same)
+    th.build_run(tiny, run, cfg, stages=("bc", "a2c"), steps={"bc": 3, "a2c": 3}, init_from=mind_run)
+    recs = th.metrics(run, "a2c")
+    assert len(recs) == 3
+    assert all(r["r_m"] == 0.0 for r in recs)
+    assert any(r["r_p"] != 0.0 for r in recs)
+    assert all(math.isfinite(r["loss"]) for r in recs + th.metrics(run, "bc"))
+
+
+def test_a2c_without_progressive_reward(tiny, mind_run, tmp_path):
+    cfg = th.run_config("mind", **{"a2c.rewards.use_progressive": False})
+    assert cfg.a2c.rewards == RewardConfig(use_progressive=False)
+    run = tmp_path / "no_rp"
+    run_stage("a2c", tiny, str(run), cfg, steps=3, quiet=True, init_from=mind_run)
+    recs = th.metrics(run, "a2c")
+    assert [r["r_p"] for r in recs] == [0.0, 0.0, 0.0]
+    assert any(r["d_delta"] != 0.0 for r in recs)  # the agent moved: r_p would not have been 0
+    for r in recs:
+        assert r["return"] == pytest.approx(r["r_m"] + r["r_f"], abs=1e-6)

@@ -1,0 +1,82 @@
+"""Helpers shared by the training-stage tests: the small configs, the fixture run, metrics, subprocesses.
+
+The tests reuse a few configs on purpose: a jitted update is compiled once per distinct config
+(the learning rate and the curriculum thresholds are constants of the program), and JAX's
+persistent cache (tests/conftest.py) serves a second compile of the same program from disk.
+"""
+
+import json
+import os
+import sys
+
+from mindjax.train.config import STAGES, load_config
+
+# the small agent and short windows / rollouts every training test uses
+SMALL = {"agent.size": "small", "bc.window": 12, "a2c.max_actions": 12, "reinforce.max_actions": 12}
+
+# the fixture run (`mind_run` in conftest): every stage once, in order, logged at every update
+RUN_STEPS = {"perception": 20, "vae": 20, "imagery": 20, "qa": 20, "bc": 20, "a2c": 6, "reinforce": 6}
+RUN_LR = {"perception": 3e-3, "vae": 1e-3, "imagery": 3e-3, "qa": 1e-2, "bc": 5e-3, "a2c": 1e-3, "reinforce": 1e-3}
+RUN_BATCH = {"qa": 8}  # the QA loss is noisy over 4 questions
+
+
+def run_overrides(**extra):
+    ov = dict(SMALL)
+    for s in STAGES:
+        ov[f"{s}.batch_size"] = RUN_BATCH.get(s, 4)
+        ov[f"{s}.lr"] = RUN_LR[s]
+        ov[f"{s}.log_every"] = 1
+        ov[f"{s}.checkpoint_every"] = RUN_STEPS[s]
+    # the fixture's bc keeps its first level: one mastery check at the end, over every update,
+    # against master_accuracy 1.0 (the first updates are far from perfect)
+    ov["bc.master_accuracy"] = 1.0
+    ov["bc.check_every"] = RUN_STEPS["bc"]
+    ov.update(extra)
+    return ov
+
+
+def run_config(variant="mind", **extra):
+    return load_config(variant, overrides=run_overrides(**extra))
+
+
+# bc with a curriculum that advances at every check (shared by the curriculum and resume tests)
+BC_CURRICULUM = {"bc.master_accuracy": 0.01, "bc.check_every": 2, "bc.checkpoint_every": 2}
+
+
+def build_run(data, path, config, stages=STAGES, steps=None, init_from=None):
+    from mindjax.train.loop import run_stage
+
+    out = {}
+    for s in stages:
+        out[s] = run_stage(s, data, str(path), config, steps=(steps or RUN_STEPS)[s], quiet=True,
+                           init_from=None if init_from is None else str(init_from))
+    return out
+
+
+def metrics(run, stage):
+    path = os.path.join(str(run), "metrics.jsonl")
+    if not os.path.exists(path):
+        return []
+    with open(path) as f:
+        return [r for r in map(json.loads, f) if r["stage"] == stage]
+
+
+def summary(run):
+    with open(os.path.join(str(run), "summary.json")) as f:
+        return json.load(f)
+
+
+def subprocess_env(**extra):
+    """The environment of a child python: this checkout importable, CPU, the tests' compile cache."""
+    env = dict(os.environ)
+    root = os.path.abspath(os.path.join(os.path.dirname(__file__), ".."))
+    cache = os.path.abspath(os.environ.get("MINDJAX_JAX_CACHE", os.path.join(root, ".jax_cache")))
+    env.update({"PYTHONPATH": root + os.pathsep + env.get("PYTHONPATH", ""), "JAX_PLATFORMS": "cpu",
+                "MINDJAX_JAX_CACHE": cache, "JAX_COMPILATION_CACHE_DIR": cache,
+                "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0.5"})
+    env.pop("XLA_FLAGS", None)
+    env.update(extra)
+    return env
+
+
+PYTHON = sys.executable
