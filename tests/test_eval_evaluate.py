@@ -11,9 +11,10 @@ import pytest
 
 from mindjax.data import load_dataset
 from mindjax.data.loader import Loader
-from mindjax.eval.evaluate import evaluate
+from mindjax.eval.evaluate import evaluate, evaluate_batch
 from mindjax.eval.metrics import METRIC_NAMES
 from mindjax.sim.camera import CameraConfig
+from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train import qa as qa_stage
 from mindjax.train.agent import Agent
 from mindjax.train.config import load_config
@@ -52,19 +53,26 @@ def test_expert_reaches_the_target_and_stops(expert_result):
 
 
 def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
-    """Driven by the expert from T-10, the agent ends on the dataset's expert path, so its answer
-    (QA called once, on the frames it saw) equals the QA model's on the path's last 5 frames."""
+    """Driven by the dataset's expert from T-10, the agent ends the dataset's expert path, so its
+    answer (QA called once, on the frames it saw) is the QA model's on the path's last 5 frames:
+    the logits agree, not just the argmax (an untrained QA model would give one answer anyway)."""
     ds, cfg, agent, params = setup
     loader = Loader(ds, "test", N_QUESTIONS)
     batch = loader.batch(loader.indices[:N_QUESTIONS])
     ctx = StageContext(agent, cfg.qa, CameraConfig(width=64, height=64))
     data = jax.jit(lambda p, b: qa_stage.prepare(ctx, p, {"batch": b}, jax.random.key(0), {}))(params, batch)
-    logits = agent.qa.answer(params["qa"], data["feats"], data["mask"], data["tokens"], data["token_mask"])
-    direct = np.asarray(jnp.argmax(logits, -1) == batch.answer, np.float32)
-    valid = np.array([e["valid"] for e in expert_result["episodes"]])
-    got = np.array([e["accuracy"] for e in expert_result["episodes"]])
+    direct = agent.qa.answer(params["qa"], data["feats"], data["mask"], data["tokens"], data["token_mask"])
+    env = EQAEnv(EnvConfig(camera=CameraConfig(width=64, height=64), max_actions=40))
+    out = evaluate_batch(agent, env, params, jax.random.key(0), batch, jnp.asarray(ds["test"].questions["room"][
+        loader.indices[:N_QUESTIONS]]), jnp.zeros((N_QUESTIONS,), jnp.int32), driver="expert", record=True)
+    valid = np.asarray(out["valid"])
     assert valid.sum() >= N_QUESTIONS - 1
-    assert np.array_equal(got[valid], direct[valid])
+    got = np.asarray(out["trajectory"].final_logits)
+    np.testing.assert_allclose(got[valid], np.asarray(direct)[valid], rtol=1e-5, atol=1e-6)
+    assert np.ptp(np.asarray(direct)[valid], axis=0).max() > 1e-4  # the logits do depend on the frames
+    acc = np.array([e["accuracy"] for e in expert_result["episodes"]])
+    evalid = np.array([e["valid"] for e in expert_result["episodes"]])
+    np.testing.assert_array_equal(acc[evalid], (np.argmax(direct, -1) == np.asarray(batch.answer))[evalid])
 
 
 def test_random_navigator(setup):

@@ -10,7 +10,7 @@ at it (yaw rounded to the 9-degree turn grid). Each candidate is rendered with
 the env's camera; the fraction of pixels whose segmentation box belongs to an
 object is read from `SceneArrays.box_object`.
 
-Expert: the geodesic expert (`mindjax.sim.expert.expert_action`) walks to the
+Expert (`mindjax.sim.expert.viewpoint_expert_action`): the geodesic expert walks to the
 viewpoint's position; once it would stop, it turns in place to the viewpoint's
 heading and then stops. Every action is carried out by the env's physics
 (`EQAEnv.transition`) inside `lax.scan`. Start and target headings lie on the
@@ -26,15 +26,11 @@ import numpy as np
 from mindjax.scenes.navigation import geodesic_distance
 from mindjax.sim.camera import render
 from mindjax.sim.env import EQAEnv, EnvConfig, make_episode
-from mindjax.sim.expert import expert_action
-from mindjax.sim.physics import STOP, TURN_LEFT, TURN_RIGHT
+from mindjax.sim.expert import viewpoint_expert_action
+from mindjax.sim.physics import STOP
 
 SPAWN_T = (10, 30, 50)
 SPAWN_LEVELS = tuple(f"T-{t}" for t in SPAWN_T)  # names of the spawn levels, in order
-
-
-def _wrap(a):
-    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
 
 
 class Demonstrator:
@@ -47,7 +43,6 @@ class Demonstrator:
         self.episode_batch = int(episode_batch)
         cam = env_config.camera
         physics = env_config.physics
-        turn = float(np.deg2rad(physics.turn_deg))
         env, L = self.env, self.max_actions
 
         def fractions(scene, pose, a, b):
@@ -65,11 +60,7 @@ class Demonstrator:
             def body(carry, _):
                 st, arrived, done = carry
                 pose = st.pose
-                a = expert_action(scene, st.target, pose, physics)
-                arrived = arrived | (a == STOP)
-                diff = _wrap(target[2] - pose[2])
-                turn_a = jnp.where(jnp.abs(diff) <= turn / 2, STOP, jnp.where(diff > 0, TURN_LEFT, TURN_RIGHT))
-                a = jnp.where(arrived, turn_a, a).astype(jnp.int32)
+                a, arrived = viewpoint_expert_action(scene, st.target, pose, target[2], arrived, physics)
                 nxt = env.transition(st, a)
                 nxt = jax.tree_util.tree_map(lambda o, nw: jnp.where(done, o, nw), st, nxt)
                 return (nxt, arrived, done | (a == STOP)), (pose, jnp.where(done, -1, a))

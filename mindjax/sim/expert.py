@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from mindjax.scenes.arrays import SceneArrays
 from mindjax.scenes.navigation import DistanceField, cell_of, geodesic_distance
-from mindjax.sim.physics import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, PhysicsConfig
+from mindjax.sim.physics import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, PhysicsConfig, wrap_angle
 
 
 def is_free(scene: SceneArrays, xy) -> jax.Array:
@@ -46,3 +47,16 @@ def expert_action(scene: SceneArrays, target: DistanceField, pose, physics: Phys
     # near the target, or when no step ahead gets closer, stop
     done = (here <= stop_radius) | ~(d[best] < here)
     return jnp.where(done, STOP, act).astype(jnp.int32)
+
+
+def viewpoint_expert_action(scene: SceneArrays, target: DistanceField, pose, target_yaw, arrived,
+                            physics: PhysicsConfig = PhysicsConfig()) -> tuple[jax.Array, jax.Array]:
+    """The dataset's expert: walk with `expert_action` to the target's position; once it would
+    stop (`arrived`, carried between steps), turn in place to `target_yaw` and then stop.
+    Returns (action, arrived)."""
+    turn = float(np.deg2rad(physics.turn_deg))
+    a = expert_action(scene, target, pose, physics)
+    arrived = arrived | (a == STOP)
+    diff = wrap_angle(target_yaw - pose[2])
+    turn_a = jnp.where(jnp.abs(diff) <= turn / 2, STOP, jnp.where(diff > 0, TURN_LEFT, TURN_RIGHT))
+    return jnp.where(arrived, turn_a, a).astype(jnp.int32), arrived

@@ -7,7 +7,8 @@ A batch of B episodes (different houses, questions and spawns) is stepped in loc
 inactive, `traj.active` is False there). The agent's answer is the QA model's, called on the
 frames the agent saw when it stopped (or ran out of actions). The same function drives the
 a2c and reinforce stages (sampling) and evaluation (greedy), and a scripted navigator
-(`driver="expert" | "random" | "forward"`) can take the navigator's place.
+(`driver="expert"`, the dataset's expert: walk to the viewpoint, turn to its heading, stop;
+`"random"`; `"forward"`) can take the navigator's place.
 
 Rewards per step (paper Sec. 4.4; each switched by RewardConfig):
   r_p  progressive: the env's geodesic Dist(s_t) - Dist(s_t+1)
@@ -28,7 +29,7 @@ import jax.numpy as jnp
 from mindjax.data.loader import Batch
 from mindjax.models.navigator import STOP
 from mindjax.sim.env import EQAEnv, make_episode
-from mindjax.sim.expert import expert_action
+from mindjax.sim.expert import viewpoint_expert_action
 from mindjax.train.agent import Agent
 from mindjax.train.rewards import RewardConfig, final_reward, planned_reward
 
@@ -42,6 +43,7 @@ class Episodes:
     scene: object  # SceneArrays (B, ...)
     start_pose: jax.Array  # (B, 3)
     target_xy: jax.Array  # (B, 2)
+    target_yaw: jax.Array  # (B,) heading of the target viewpoint (the expert driver turns to it)
     tokens: jax.Array  # (B, L)
     token_mask: jax.Array  # (B, L)
     answer: jax.Array  # (B,)
@@ -56,7 +58,8 @@ def spawn_episodes(batch: Batch, level, room=None) -> Episodes:
     start = jnp.take_along_axis(batch.spawn_pose, level[:, None, None], axis=1)[:, 0]
     ok = jnp.take_along_axis(batch.spawn_valid, level[:, None], axis=1)[:, 0]
     room = jnp.full(level.shape, -1, jnp.int32) if room is None else jnp.asarray(room, jnp.int32)
-    return Episodes(scene=batch.scene, start_pose=start, target_xy=batch.target_pose[:, :2], tokens=batch.tokens,
+    return Episodes(scene=batch.scene, start_pose=start, target_xy=batch.target_pose[:, :2],
+                    target_yaw=batch.target_pose[:, 2], tokens=batch.tokens,
                     token_mask=batch.token_mask, answer=batch.answer, room=room, valid=batch.valid & ok)
 
 
@@ -115,12 +118,13 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     A = agent.config.qa.num_answers
 
     def body(carry, k):
-        st, ac, final_logits = carry
+        st, ac, final_logits, arrived = carry
         k_act, k_drv = jax.random.split(k)
         active = ~st.done
         scripted = None
-        if driver == "expert":
-            scripted = jax.vmap(lambda s, t, p: expert_action(s, t, p, physics))(st.scene, st.target, st.pose)
+        if driver == "expert":  # the dataset's expert: to the viewpoint, then turn to its heading, stop
+            scripted, arrived = jax.vmap(lambda s, t, p, y, a: viewpoint_expert_action(s, t, p, y, a, physics))(
+                st.scene, st.target, st.pose, episodes.target_yaw, arrived)
         elif driver == "random":
             k1, k2 = jax.random.split(k_drv)
             scripted = jnp.where(jax.random.uniform(k1, (B,)) < p_stop, STOP, jax.random.randint(k2, (B,), 0, 3))
@@ -143,10 +147,10 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
                    stopped=nxt.info["terminated"] & active, steps=nxt.info["steps"])
         if record_frames:
             rec["rgb"] = st.obs.rgb
-        return (nxt, ac, final_logits), rec
+        return (nxt, ac, final_logits, arrived), rec
 
-    init = (state, agent.initial_carry((B,)), jnp.zeros((B, A), jnp.float32))
-    (_, _, final_logits), rec = jax.lax.scan(body, init, jax.random.split(k_run, T))
+    init = (state, agent.initial_carry((B,)), jnp.zeros((B, A), jnp.float32), jnp.zeros((B,), bool))
+    (_, _, final_logits, _), rec = jax.lax.scan(body, init, jax.random.split(k_run, T))
     n = jnp.max(jnp.where(rec["active"], rec["steps"], 0), axis=0)
     stopped = jnp.any(rec["stopped"], axis=0)
     correct = jnp.argmax(final_logits, -1) == episodes.answer
