@@ -6,8 +6,9 @@ from __future__ import annotations
 
 import os
 
+from mindjax.experiments import common
 from mindjax.experiments.common import (
-    Experiment, budget, claims_markdown, cli, compare, default_out, over_seeds, table_markdown, write_report,
+    Experiment, budget, claims_markdown, compare, over_seeds, table_markdown, write_report,
 )
 
 VARIANTS = {"MIND (BC+A2C)": (), "MIND (BC+A2C) -r_p": ("use_progressive",), "MIND (BC+A2C) -r_m": ("use_planned",),
@@ -73,10 +74,7 @@ def _plot(exp, rows):
 
 
 def main(argv=None):
-    args = cli(__doc__, argv)
-    out, _ = default_out("ablation", args.budget, args.out)
-    res = run(out, args.budget, args.data, args.quiet, args.workers)
-    print({"out": os.path.abspath(out), "claims": [(c["claim"], c["verdict"]) for c in res["claims"]]})
+    return common.main("ablation", run, __doc__, argv)
 
 
 if __name__ == "__main__":

@@ -255,9 +255,15 @@ def cli(description: str, argv=None):
     return ap.parse_args(argv)
 
 
-def default_out(name: str, budget_name: str, out: Optional[str]) -> tuple[str, bool]:
+def main(name: str, run, description: str, argv=None) -> dict:
+    """The command line of an experiment: parse, pick the folder (a fresh runs/<name>-<budget>[-N]
+    by default), run, print where the report is and the verdicts."""
     from mindjax.rundir import fresh_run_dir
 
-    if out:
-        return out, True
-    return fresh_run_dir(os.path.join("runs", f"{name}-{budget_name}"), explicit=False), True
+    args = cli(description, argv)
+    out = args.out or fresh_run_dir(os.path.join("runs", f"{name}-{args.budget}"), explicit=False)
+    res = run(out, args.budget, args.data, args.quiet, args.workers)
+    out = os.path.abspath(out)
+    print(json.dumps({"out": out, "report": os.path.join(out, "report.md"),
+                      "claims": [[c["claim"], c["verdict"]] for c in res["claims"]]}, indent=1))
+    return res

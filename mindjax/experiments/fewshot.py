@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import os
 
+from mindjax.experiments import common
 from mindjax.experiments.common import (
-    Experiment, budget, claims_markdown, cli, compare, default_out, mean_std, write_report,
+    Experiment, budget, claims_markdown, compare, mean_std, write_report,
 )
 
 METHODS = {"PACMAN (BC+A2C)": "pacman", "MIND (BC+A2C)": "mind"}
@@ -71,10 +72,7 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -
 
 
 def main(argv=None):
-    args = cli(__doc__, argv)
-    out, _ = default_out("fewshot", args.budget, args.out)
-    res = run(out, args.budget, args.data, args.quiet, args.workers)
-    print({"out": os.path.abspath(out), "claims": [(c["claim"], c["verdict"]) for c in res["claims"]]})
+    return common.main("fewshot", run, __doc__, argv)
 
 
 if __name__ == "__main__":

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import os
 
+from mindjax.experiments import common
 from mindjax.experiments.common import (
-    Experiment, budget, claims_markdown, cli, compare, default_out, over_seeds, table_markdown, write_report,
+    Experiment, budget, claims_markdown, compare, over_seeds, table_markdown, write_report,
 )
 
 LEVELS_CLAIMED = ("T-10", "T-30")
@@ -70,11 +71,7 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -
 
 
 def main(argv=None):
-    args = cli(__doc__, argv)
-    out, _ = default_out("table1", args.budget, args.out)
-    res = run(out, args.budget, args.data, args.quiet, args.workers)
-    print({"out": os.path.abspath(out), "report": os.path.join(os.path.abspath(out), "report.md"),
-           "claims": [(c["claim"], c["verdict"]) for c in res["claims"]]})
+    return common.main("table1", run, __doc__, argv)
 
 
 if __name__ == "__main__":

@@ -82,6 +82,15 @@ def check_last_dim(where: str, name: str, x, dim: int, field: str) -> None:
         raise ValueError(f"{where}: {name} must have last dimension {dim} (= {field}) (got shape {tuple(x.shape)})")
 
 
+def where_tree(cond, a, b):
+    """jnp.where over two pytrees of one structure, `cond` (batch shape) broadcast over trailing axes."""
+    def pick(x, y):
+        c = jnp.reshape(cond, cond.shape + (1,) * (x.ndim - cond.ndim))
+        return jnp.where(c, x, y)
+
+    return jax.tree.map(pick, a, b)
+
+
 def flatten_images(frames):
     """(..., H, W, C) -> ((N, H, W, C), leading shape)."""
     lead = frames.shape[:-3]

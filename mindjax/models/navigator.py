@@ -123,14 +123,6 @@ class PolicyOutput:
     controller_log_prob: jax.Array  # (...,): log p(decision) when the controller was asked, else 0
 
 
-def _where_tree(cond, a, b):
-    def pick(x, y):
-        c = jnp.reshape(cond, cond.shape + (1,) * (x.ndim - cond.ndim))
-        return jnp.where(c, x, y)
-
-    return jax.tree.map(pick, a, b)
-
-
 @dataclasses.dataclass(frozen=True)
 class Navigator(C.PureModel):
     """Planner + controller as pure functions over an explicit parameter pytree."""
@@ -217,7 +209,7 @@ class Navigator(C.PureModel):
         ctrl_lp = jnp.where(forced, 0.0, jnp.take_along_axis(ctrl_logp, cont.astype(jnp.int32)[..., None], -1)[..., 0])
 
         new_carry = PolicyCarry(
-            planner=_where_tree(plan, new_planner, carry.planner),
+            planner=C.where_tree(plan, new_planner, carry.planner),
             action=action,
             repeats=jnp.where(plan, 1, carry.repeats + 1).astype(jnp.int32),
             started=jnp.ones_like(carry.started),

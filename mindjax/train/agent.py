@@ -37,6 +37,7 @@ from mindjax.models import (
     QAModel, QuestionConfig, QuestionEncoder, VAEConfig, with_mental_image,
 )
 from mindjax.models import imagery as imagery_lib
+from mindjax.models._common import where_tree
 from mindjax.models.navigator import STOP, PolicyCarry, PolicyOutput
 
 VARIANTS = ("pacman", "mind", "blindfold")
@@ -150,13 +151,6 @@ def _push(buffer, mask, x):
     """Shift a (..., N, F) buffer one slot older and put x (..., F) in the newest slot."""
     return (jnp.concatenate([buffer[..., 1:, :], x[..., None, :]], axis=-2),
             jnp.concatenate([mask[..., 1:], jnp.ones(mask.shape[:-1] + (1,), bool)], axis=-1))
-
-
-def _where(cond, a, b):
-    def pick(x, y):
-        c = jnp.reshape(cond, cond.shape + (1,) * (x.ndim - cond.ndim))
-        return jnp.where(c, x, y)
-    return jax.tree.map(pick, a, b)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -281,7 +275,7 @@ class Agent:
             ctrl = nav.controller_step(nav_params, nav.planner_hidden(pc), f, prev)
             prev_in = jnp.where(started, prev, c.start_action)
             new_pc, logits, value = nav.planner_step(nav_params, pc, f, question_enc, prev_in, m if use_mind else None)
-            pc = _where(plan, new_pc, pc)
+            pc = where_tree(plan, new_pc, pc)
             return (pc, a, jnp.ones_like(started)), (logits, ctrl, value)
 
         init = (nav.initial_planner_carry(B), jnp.full(B, STOP, jnp.int32), jnp.zeros(B, bool))
