@@ -43,7 +43,7 @@ from mindjax.train.checkpoint import (
 )
 from mindjax.train.config import STAGES, TrainConfig
 from mindjax.train.parallel import DataParallel
-from mindjax.train.runs import RunDir
+from mindjax.train.runs import RunDir, write_json_atomic
 from mindjax.train.stage import Stage, StageContext, make_update
 
 STAGE_DEFS: dict[str, Stage] = {s.name: s for s in (perception.STAGE, vae.STAGE, imagery.STAGE, qa.STAGE, bc.STAGE,
@@ -70,7 +70,11 @@ def run_config(cfg: TrainConfig, ds: Dataset) -> dict:
                                                              "preset": ds.config.preset}}
 
 
-def stage_checkpoint_config(cfg: TrainConfig, stage: str, seed: int, init_from: Optional[str]) -> dict:
+def stage_checkpoint_config(cfg: TrainConfig, stage: str, seed: int, init_from: Optional[str] = None) -> dict:
+    """What a stage's checkpoints must agree on to be resumed: the agent, the stage's fields
+    except its step budget and logging cadence, and the seed (`init_from` does not matter: the
+    frozen models it supplies are checked when they are loaded)."""
+    del init_from
     s = config_to_dict(cfg.stage(stage))
     for f in _CADENCE:
         s.pop(f, None)
@@ -227,6 +231,9 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
     scfg = config.stage(stage_name)
     ds = data if isinstance(data, Dataset) else load_dataset(data)
     rd = RunDir.open(run, run_config(config, ds))
+    # the stage's resolved config, as this command runs it (the budget may grow between commands)
+    write_json_atomic(os.path.join(rd.path, f"config-{stage_name}.json"),
+                      {"stage": stage_name, "config": config_to_dict(scfg), "seed": int(seed), "init_from": init_from})
     camera = camera_for(config.agent)
     agent = Agent(config.agent)
     ctx = StageContext(agent, scfg, camera, path_length=int(ds.config.max_actions))

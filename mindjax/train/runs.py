@@ -1,6 +1,7 @@
 """Run folders for training stages: resolved config, metrics JSONL, checkpoints, summary.json.
 
-    <run>/config.json      the resolved config of the run (written once)
+    <run>/config.json      the run's agent config and dataset fingerprint (written once)
+    <run>/config-<stage>.json  the resolved config of each stage as last run
     <run>/metrics.jsonl    one JSON object per log step: {"stage", "step", <metric>: number, ...}
     <run>/checkpoints/     orbax CheckpointManager (see mindjax.train.checkpoint.Checkpoints)
     <run>/summary.json     written when a stage ends: final step, final losses, wall time, params_sha256
@@ -55,7 +56,7 @@ def _json_value(v: Any) -> Any:
     return x
 
 
-def _write_json_atomic(path: str, obj: Any) -> None:
+def write_json_atomic(path: str, obj: Any) -> None:
     folder = os.path.dirname(path)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".json")
     with os.fdopen(fd, "w") as f:
@@ -86,7 +87,7 @@ class RunDir:
                 raise CheckpointConfigError(path, diff, detail, what="the run folder")
             return cls(path, cfg, resumed=True)
         fresh_run_dir(path, explicit=True)  # refuses a busy folder that is not a run
-        _write_json_atomic(cfg_path, cfg)
+        write_json_atomic(cfg_path, cfg)
         return cls(path, cfg, resumed=False)
 
     # ------------------------------------------------------------------ files
@@ -175,7 +176,7 @@ class RunDir:
         entry.update({str(k): _json_value(v) for k, v in extra.items()})
         summary = self.read_summary()
         summary[stage] = entry
-        _write_json_atomic(self.summary_path, summary)
+        write_json_atomic(self.summary_path, summary)
         return entry
 
     def read_summary(self) -> dict:
