@@ -26,7 +26,7 @@ BUDGET = {
 OVERRIDES = {
     "agent.size": "small", "vae.lr": 1e-3, "imagery.lr": 1e-3,
     "perception.batch_size": 16, "vae.batch_size": 16, "imagery.batch_size": 8, "imagery.window": 16,
-    "qa.batch_size": 16, "bc.batch_size": 8, "bc.window": 20, "bc.check_every": 10, "bc.master_accuracy": 0.75,
+    "qa.batch_size": 16, "bc.batch_size": 8, "bc.window": 20, "bc.check_every": 10, "bc.master_accuracy": 0.75, "bc.level_patience": 4,
     "a2c.batch_size": 8, "a2c.max_actions": 30, "a2c.spawn_levels": ["T-10"],
     "reinforce.batch_size": 8, "reinforce.max_actions": 30, "reinforce.spawn_levels": ["T-10"],
     **{f"{s}.log_every": 5 for s in BUDGET}, **{f"{s}.checkpoint_every": 40 for s in BUDGET},

@@ -46,11 +46,11 @@ def _series(run, stage, key):
 
 
 def _jit_curriculum(cfg, max_level):
-    return jax.jit(lambda extra, acc, step: curriculum_update(extra, acc, step, cfg, max_level))
+    return jax.jit(lambda extra, acc, step: curriculum_update(extra, acc, step, cfg, max_level)[:2])
 
 
 def _extra(level, s=0.0, c=0):
-    return {"level": jnp.int32(level), "acc_sum": jnp.float32(s), "acc_count": jnp.int32(c)}
+    return {"level": jnp.int32(level), "acc_sum": jnp.float32(s), "acc_count": jnp.int32(c), "checks": jnp.int32(0)}
 
 
 def test_curriculum_update_rule():
@@ -84,10 +84,31 @@ def test_curriculum_update_rule():
 
 def test_curriculum_runs_under_vmap():
     cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.5, check_every=1)
-    e = {"level": jnp.array([5, 5, 195]), "acc_sum": jnp.zeros(3), "acc_count": jnp.zeros(3, jnp.int32)}
-    new, mastered = jax.vmap(lambda x, a: curriculum_update(x, a, jnp.int32(1), cfg, 200))(e, jnp.array([0.4, 0.6, 0.9]))
+    e = {"level": jnp.array([5, 5, 195]), "acc_sum": jnp.zeros(3), "acc_count": jnp.zeros(3, jnp.int32),
+         "checks": jnp.zeros(3, jnp.int32)}
+    new, mastered, _ = jax.vmap(lambda x, a: curriculum_update(x, a, jnp.int32(1), cfg, 200))(e, jnp.array([0.4, 0.6, 0.9]))
     np.testing.assert_array_equal(new["level"], [5, 10, 200])
     np.testing.assert_array_equal(mastered, [False, True, True])
+
+
+def test_curriculum_patience_advances_a_level_held_too_long():
+    cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.9, check_every=2, level_patience=3)
+    upd = jax.jit(lambda extra, acc, step: curriculum_update(extra, acc, step, cfg, 200))
+    e, log = _extra(5), []
+    for step in range(1, 15):  # accuracy 0.5: never mastered; checks at steps 2, 4, 6, ...
+        e, mastered, forced = upd(e, jnp.float32(0.5), jnp.int32(step))
+        assert not bool(mastered)
+        log.append((int(e["level"]), bool(forced)))
+    # the 3rd check at one level (steps 6, 12) backs off; the hold count restarts at the new level
+    assert [lv for lv, _ in log] == [5] * 5 + [10] * 6 + [15] * 3
+    assert [s + 1 for s, (_, f) in enumerate(log) if f] == [6, 12]
+    # with patience 0 (the default) only mastery advances
+    cfg0 = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.9, check_every=2)
+    e = _extra(5)
+    for step in range(1, 15):
+        e, _, forced = curriculum_update(e, jnp.float32(0.5), jnp.int32(step), cfg0, 200)
+        assert not bool(forced)
+    assert int(e["level"]) == 5
 
 
 def test_stage_out_of_order_names_the_missing_stage(tiny, tmp_path):

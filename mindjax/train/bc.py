@@ -8,6 +8,10 @@ teacher-forced greedy action accuracy (the fraction of the segment's primitive a
 navigator would itself have taken, controller decisions included), averaged over the
 `check_every` updates since the last check, is at least `master_accuracy`. The level is part of
 the checkpointed state and is logged as `curriculum_level` (actions from the target).
+With `level_patience` > 0, a level held for that many checks advances anyway, as
+EmbodiedQA's fixed schedule does: the teacher-forced accuracy of the last actions before a stop
+has a ceiling (when to stop turning is ambiguous from one 64x64 frame), so a strict threshold
+can hold a short run at the first level forever. Logged as `curriculum_forced`.
 
 A segment longer than `window` actions is trained on a random `window`-long part of it (a static
 shape for every level). The planner is supervised at its steps (cross-entropy with the expert
@@ -24,20 +28,27 @@ from mindjax.train.stage import Stage, cross_entropy, gather_steps, masked_mean,
 
 
 def init_extra(ctx):
-    return {"level": jnp.int32(ctx.config.curriculum_start), "acc_sum": jnp.float32(0.0), "acc_count": jnp.int32(0)}
+    return {"level": jnp.int32(ctx.config.curriculum_start), "acc_sum": jnp.float32(0.0), "acc_count": jnp.int32(0),
+            "checks": jnp.int32(0)}
 
 
 def curriculum_update(extra, accuracy, step, config, max_level: int):
     """Fold one update's accuracy into the window; at every `check_every`-th step, back off
-    `curriculum_step` actions if the window's mean accuracy reaches `master_accuracy`."""
+    `curriculum_step` actions if the window's mean accuracy reaches `master_accuracy` (or, with
+    `level_patience` > 0, once the level has been held for that many checks).
+    Returns (extra, mastered, forced)."""
     s = extra["acc_sum"] + accuracy
     c = extra["acc_count"] + 1
     check = (step % config.check_every) == 0
     mastered = check & (s / jnp.maximum(c, 1) >= config.master_accuracy)
-    level = jnp.where(mastered, jnp.minimum(extra["level"] + config.curriculum_step, max_level), extra["level"])
+    checks = extra["checks"] + check.astype(jnp.int32)
+    forced = check & ~mastered & (config.level_patience > 0) & (checks >= config.level_patience)
+    up = mastered | forced
+    level = jnp.where(up, jnp.minimum(extra["level"] + config.curriculum_step, max_level), extra["level"])
     new = {"level": level.astype(jnp.int32), "acc_sum": jnp.where(check, 0.0, s).astype(jnp.float32),
-           "acc_count": jnp.where(check, 0, c).astype(jnp.int32)}
-    return new, mastered
+           "acc_count": jnp.where(check, 0, c).astype(jnp.int32),
+           "checks": jnp.where(up, 0, checks).astype(jnp.int32)}
+    return new, mastered, forced
 
 
 def prepare(ctx, params, batch, key, extra):
@@ -87,8 +98,9 @@ def loss(ctx, params, data, extra, key):
 
 
 def after_update(ctx, extra, metrics, step):
-    new, mastered = curriculum_update(extra, metrics["action_accuracy"], step, ctx.config, ctx.path_length)
-    return new, {"curriculum_level": new["level"], "mastered": mastered.astype(jnp.float32)}
+    new, mastered, forced = curriculum_update(extra, metrics["action_accuracy"], step, ctx.config, ctx.path_length)
+    return new, {"curriculum_level": new["level"], "mastered": mastered.astype(jnp.float32),
+                 "curriculum_forced": forced.astype(jnp.float32)}
 
 
 STAGE = Stage(name="bc", trains=("navigator", "question"), needs=("perception", "vae", "imagery"), prepare=prepare,

@@ -108,10 +108,13 @@ class BCStageConfig(StageConfig):
     curriculum_step: int = 5  # back off this many more actions once a level is mastered
     master_accuracy: float = 0.9  # mastered: teacher-forced greedy action accuracy over a check window
     check_every: int = 20  # updates per mastery check (the accuracy is averaged over them)
+    level_patience: int = 0  # > 0: a level held for this many checks advances anyway (0: mastery only)
 
     def __post_init__(self):
         super().__post_init__()
         _pos_int(self, "window", "curriculum_start", "curriculum_step", "check_every")
+        if isinstance(self.level_patience, bool) or not isinstance(self.level_patience, int) or self.level_patience < 0:
+            _bad(self, "level_patience", "must be an integer >= 0")
         if not 0 < self.master_accuracy <= 1:
             _bad(self, "master_accuracy", "must lie in (0, 1]")
 
