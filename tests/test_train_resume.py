@@ -88,7 +88,7 @@ def test_sigkill_then_the_same_command_ends_like_an_uninterrupted_run(tiny, tmp_
 def _restore(run, stage, cfg, step, seed=0):
     ctx = StageContext(Agent(cfg.agent), cfg.stage(stage), camera_for(cfg.agent))
     template = template_state(STAGE_DEFS[stage], ctx, jax.random.key(0))
-    with Checkpoints(os.path.join(run, "checkpoints", stage), stage_checkpoint_config(cfg, stage, seed, None)) as ck:
+    with Checkpoints(os.path.join(run, "checkpoints", stage), stage_checkpoint_config(cfg, stage, seed)) as ck:
         return ck.restore(template, step)
 
 

@@ -290,7 +290,6 @@ def expert_segments(actions, mask, max_repeats: int):
     change of action, after `max_repeats` repeats, or after a stop); `asked` where the controller
     is asked (every other valid step after the first whose previous action was not a stop and not
     yet repeated `max_repeats` times). The controller's label at an asked step is ~planned."""
-    T = actions.shape[0]
 
     def body(carry, x):
         prev, reps, started = carry
@@ -303,7 +302,6 @@ def expert_segments(actions, mask, max_repeats: int):
     B = actions.shape[1:]
     init = (jnp.full(B, STOP, jnp.int32), jnp.zeros(B, jnp.int32), jnp.zeros(B, bool))
     _, (planned, asked) = jax.lax.scan(body, init, (actions.astype(jnp.int32), mask))
-    del T
     return planned, asked
 
 

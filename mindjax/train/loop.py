@@ -70,11 +70,10 @@ def run_config(cfg: TrainConfig, ds: Dataset) -> dict:
                                                              "preset": ds.config.preset}}
 
 
-def stage_checkpoint_config(cfg: TrainConfig, stage: str, seed: int, init_from: Optional[str] = None) -> dict:
+def stage_checkpoint_config(cfg: TrainConfig, stage: str, seed: int) -> dict:
     """What a stage's checkpoints must agree on to be resumed: the agent, the stage's fields
-    except its step budget and logging cadence, and the seed (`init_from` does not matter: the
-    frozen models it supplies are checked when they are loaded)."""
-    del init_from
+    except its step budget and logging cadence, and the seed (not --from: the frozen models it
+    supplies are checked when they are loaded)."""
     s = config_to_dict(cfg.stage(stage))
     for f in _CADENCE:
         s.pop(f, None)
@@ -250,7 +249,7 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
             raise StageOrderError(f"stage {stage_name!r} starts from the {stage.init_from!r} stage's parameters: "
                                   f"run `mindjax train {stage.init_from}` in {rd.path!r} first (or pass --from RUN_DIR)")
         state = TrainState.create(start, make_update(stage, ctx)[1], state.key, extra=state.extra)
-    ck = Checkpoints(os.path.join(rd.checkpoint_dir, stage_name), stage_checkpoint_config(config, stage_name, seed, init_from),
+    ck = Checkpoints(os.path.join(rd.checkpoint_dir, stage_name), stage_checkpoint_config(config, stage_name, seed),
                      max_to_keep=2)
     try:
         state, step0 = ck.restore_latest(state)
