@@ -22,13 +22,13 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -
     for seed in exp.budget.seeds:
         bc_run = f"mind-s{seed}"
         exp.train(bc_run, "mind", ("bc",), seed)
-        rows["MIND (BC)"].append(exp.evaluate(bc_run, "bc"))
+        rows["MIND (BC)"].append(exp.evaluate(bc_run, "bc", seed=seed))
         for name, off in VARIANTS.items():
             tag = "full" if not off else "-".join(o.replace("use_", "no_") for o in off)
             run_name = f"mind-a2c-{tag}-s{seed}"
             extra = {f"a2c.rewards.{o}": False for o in off}
             exp.train(run_name, "mind", ("a2c",), seed, extra=extra, init_from=bc_run)
-            rows[name].append(exp.evaluate(run_name, "a2c"))
+            rows[name].append(exp.evaluate(run_name, "a2c", seed=seed))
     g = lambda row, m: over_seeds(rows[row], m, "all")  # noqa: E731
     claims = []
     for m in ("accuracy", "d_delta"):

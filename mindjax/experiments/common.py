@@ -142,8 +142,9 @@ class Experiment:
     def pretrain(self) -> str:
         return self.train("pretrain", "mind", PRETRAIN_STAGES, seed=0, init_from=None)
 
-    def evaluate(self, name: str, nav_stage: Optional[str] = None, driver: str = "agent") -> dict:
-        """Aggregated test metrics of a run's navigator (cached in the run's eval/ folder)."""
+    def evaluate(self, name: str, nav_stage: Optional[str] = None, driver: str = "agent", seed: int = 0) -> dict:
+        """Aggregated test metrics of a run's navigator (cached in the run's eval/ folder); `seed`
+        draws the evaluation's randomness (the random navigator), one per navigator seed."""
         from mindjax.eval.evaluate import evaluate, load_agent, write_eval
 
         tag = f"{nav_stage or 'last'}-{driver}"
@@ -154,7 +155,7 @@ class Experiment:
         agent, params, info = load_agent(self.run(name), nav_stage)
         b = self.budget
         res = evaluate(agent, params, self.ds, "test", max_actions=b.eval_max_actions, batch_size=b.eval_batch,
-                       driver=driver, limit=b.eval_limit)
+                       driver=driver, limit=b.eval_limit, seed=seed)
         res.update(run=self.run(name), nav_stage=info["nav_stage"], variant=info["variant"])
         write_eval(self.run(name), res)
         with open(cache + ".tmp", "w") as f:

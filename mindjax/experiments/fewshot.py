@@ -35,7 +35,7 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -
             for seed in exp.budget.seeds:
                 name = f"{variant}-val{n}-s{seed}"
                 exp.train(name, variant, ("bc", "a2c"), seed, extra=extra)
-                agg = exp.evaluate(name, "a2c")
+                agg = exp.evaluate(name, "a2c", seed=seed)
                 results[method][n].append(agg["all"]["accuracy"])
                 dd[method][n].append(agg["all"]["d_delta"])
                 if n == sizes[-1] and seed == exp.budget.seeds[0]:

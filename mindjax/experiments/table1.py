@@ -30,14 +30,14 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -
         blind = exp.train(f"blindfold-s{seed}", "blindfold", ("qa", "bc"), seed)
         pac = exp.train(f"pacman-s{seed}", "pacman", ("bc", "reinforce", "a2c"), seed)
         mind = exp.train(f"mind-s{seed}", "mind", ("bc", "a2c"), seed)
-        rows["Blindfold"].append(exp.evaluate(os.path.basename(blind), "bc"))
-        rows["PACMAN (BC)"].append(exp.evaluate(os.path.basename(pac), "bc"))
-        rows["PACMAN (BC+REINFORCE)"].append(exp.evaluate(os.path.basename(pac), "reinforce"))
-        rows["PACMAN (BC+A2C)"].append(exp.evaluate(os.path.basename(pac), "a2c"))
-        rows["MIND (BC)"].append(exp.evaluate(os.path.basename(mind), "bc"))
-        rows["MIND (BC+A2C)"].append(exp.evaluate(os.path.basename(mind), "a2c"))
-        rows["forward-only"].append(exp.evaluate(os.path.basename(mind), "bc", driver="forward"))
-        rows["random"].append(exp.evaluate(os.path.basename(mind), "bc", driver="random"))
+        rows["Blindfold"].append(exp.evaluate(os.path.basename(blind), "bc", seed=seed))
+        rows["PACMAN (BC)"].append(exp.evaluate(os.path.basename(pac), "bc", seed=seed))
+        rows["PACMAN (BC+REINFORCE)"].append(exp.evaluate(os.path.basename(pac), "reinforce", seed=seed))
+        rows["PACMAN (BC+A2C)"].append(exp.evaluate(os.path.basename(pac), "a2c", seed=seed))
+        rows["MIND (BC)"].append(exp.evaluate(os.path.basename(mind), "bc", seed=seed))
+        rows["MIND (BC+A2C)"].append(exp.evaluate(os.path.basename(mind), "a2c", seed=seed))
+        rows["forward-only"].append(exp.evaluate(os.path.basename(mind), "bc", driver="forward", seed=seed))
+        rows["random"].append(exp.evaluate(os.path.basename(mind), "bc", driver="random", seed=seed))
 
     g = lambda row, m, lv: over_seeds(rows[row], m, lv)  # noqa: E731
     claims = []
