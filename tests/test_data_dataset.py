@@ -218,6 +218,20 @@ def test_stats_json(tiny, capsys):
     assert dataset_stats(tiny)["counts"]["train"]["questions"] == len(load_dataset(tiny)["train"])
 
 
+def test_stats_json_is_the_whole_stdout_of_a_fresh_process(tiny):
+    """A fresh interpreter imports MJX for the first time, which probes for its optional Warp backend
+    and prints on stdout when it is absent: the command's stdout must still be one JSON document."""
+    import subprocess
+
+    from train_helpers import PYTHON, subprocess_env
+
+    out = subprocess.run([PYTHON, "-m", "mindjax.cli", "data", "stats", tiny, "--json"], capture_output=True,
+                         text=True, env=subprocess_env(), timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "warp" not in out.stdout
+    assert json.loads(out.stdout)["expert_replay_success"] >= 0.99
+
+
 def test_loader_batches(ds):
     loader = Loader(ds, "train", batch_size=16)
     traces = []
