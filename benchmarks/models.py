@@ -40,7 +40,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import environment, median_seconds, write_json  # noqa: E402
 
 from mindjax.models import (  # noqa: E402
-    PACMAN, VAE, Blindfold, ImageryModel, Navigator, PerceptionCNN, PerceptionConfig, QAModel, QuestionEncoder,
+    PACMAN, VAE, Blindfold, ImageryModel, Navigator, NavigatorConfig, PerceptionCNN, PerceptionConfig, QAConfig, QAModel,
+    QuestionEncoder,
     VAEConfig, log_prob,
 )
 
@@ -80,11 +81,12 @@ def _cases(batch: int, size: int):
     qp = qe.init(next(ks))
     yield "question", qp, (lambda p, t: qe.encode(p, t), lambda p, t: jnp.sum(qe.encode(p, t))), (tokens,)
 
-    feats = jax.random.normal(next(ks), (batch, 128))
+    feat_dim = cnn.config.feature_dim  # the flattened perception map every reader projects itself
+    feats = jax.random.normal(next(ks), (batch, feat_dim))
     qenc = jax.random.normal(next(ks), (batch, 128))
     mind = jax.random.normal(next(ks), (batch, 512))
     expert = jax.random.randint(next(ks), (batch,), 0, 4)
-    for name, nav in (("navigator", Navigator()), ("pacman", PACMAN())):
+    for name, nav in (("navigator", Navigator(NavigatorConfig(image_dim=feat_dim))), ("pacman", PACMAN(image_dim=feat_dim))):
         np_ = nav.init(next(ks))
         pc = nav.initial_carry((batch,))
         mind_in = mind if nav.config.use_mind else None
@@ -101,10 +103,11 @@ def _cases(batch: int, size: int):
 
         yield name, np_, (nav_fwd, nav_loss), (next(ks), feats, qenc, mind_in, expert)
 
-    ff = jax.random.normal(next(ks), (batch, 5, 128))
+    ff = jax.random.normal(next(ks), (batch, 5, feat_dim))
     mask = jnp.ones((batch, 5), bool)
     answers = jax.random.randint(next(ks), (batch,), 0, 172)
-    for name, qa in (("qa", QAModel()), ("blindfold", Blindfold())):
+    qa_cfg = QAConfig(image_dim=feat_dim, image_positions=cnn.config.feature_positions)
+    for name, qa in (("qa", QAModel(qa_cfg)), ("blindfold", Blindfold())):
         qap = qa.init(next(ks))
 
         def qa_fwd(p, f, mk, t, y, qa=qa):

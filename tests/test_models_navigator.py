@@ -205,8 +205,8 @@ def test_mind_agent_composes_in_one_scan():
 
     vae = VAE(VAEConfig(latent_dim=6, channels=(4, 4, 4, 4)))
     im = ImageryModel(ImageryConfig(latent_dim=6, hidden=12))
-    cnn = PerceptionCNN(PerceptionConfig(channels=(4, 4, 4, 4), feature_dim=16))
-    nav = Navigator(NavigatorConfig(**SMALL))
+    cnn = PerceptionCNN(PerceptionConfig(channels=(4, 4, 4, 4)))
+    nav = Navigator(NavigatorConfig(**{**SMALL, "image_dim": cnn.config.feature_dim}))
     ks = jax.random.split(jax.random.key(0), 5)
     params = {"vae": vae.init(ks[0]), "im": im.init(ks[1]), "cnn": cnn.init(ks[2]), "nav": nav.init(ks[3])}
     frames = jax.random.uniform(ks[4], (6, 2, 64, 64, 3))

@@ -16,7 +16,7 @@ from mindjax.models import (
 from mindjax.models import perception as P
 from model_helpers import numpy_params
 
-SMALL = PerceptionConfig(channels=(8, 8, 16, 16), feature_dim=16)
+SMALL = PerceptionConfig(channels=(8, 8, 16, 16))  # a 4x4x16 map: features of 256
 
 
 @pytest.fixture(scope="module")
@@ -30,7 +30,8 @@ def test_default_shapes(size):
     cnn = PerceptionCNN(PerceptionConfig(image_size=size))
     params = numpy_params(cnn)
     out = jax.jit(cnn.predict)(params, jnp.full((1, size, size, 3), 0.5))
-    assert out["features"].shape == (1, 128) and out["features"].dtype == jnp.float32
+    cells = (size // 16) ** 2
+    assert out["features"].shape == (1, cells * 128) and out["features"].dtype == jnp.float32
     assert out["rgb"].shape == (1, size, size, 3)
     assert out["depth"].shape == (1, size, size)
     assert out["semantic_logits"].shape == (1, size, size, NUM_SEMANTIC_CLASSES)
@@ -40,7 +41,11 @@ def test_features_jit_vmap(small):
     cnn, params = small
     x = jax.random.uniform(jax.random.key(1), (2, 3, 64, 64, 3))
     f = jax.jit(cnn.features)(params, x)
-    assert f.shape == (2, 3, 16)
+    assert f.shape == (2, 3, SMALL.feature_dim) and SMALL.feature_dim == 16 * 16
+    # the features are the encoder's last conv map itself, flattened row-major: nothing untrained after it
+    x0 = x[0, 0][None]
+    z = cnn.module.apply({"params": params}, x0, method=P._PerceptionModule.encode_map)
+    np.testing.assert_allclose(f[0, 0], np.asarray(z).reshape(-1), atol=1e-5)
     fv = jax.vmap(lambda xi: cnn.features(params, xi))(x)
     np.testing.assert_allclose(fv, f, atol=1e-5)
     np.testing.assert_allclose(jax.jit(cnn.predict)(params, x[0])["features"], f[0], atol=1e-5)
@@ -48,15 +53,18 @@ def test_features_jit_vmap(small):
 
 def test_semantic_labels():
     seg = jnp.array([[-1, -2, -3, 0], [1, 2, 3, 2]], jnp.int32)
-    box_class = jnp.array([P.CLASS_WALL, P.CLASS_FURNITURE, P.CLASS_SMALL_OBJECT, P.CLASS_WALL_OBJECT], jnp.int32)
+    sofa, fridge = SEMANTIC_CLASSES.index("sofa"), SEMANTIC_CLASSES.index("refrigerator")
+    box_class = jnp.array([P.CLASS_WALL, sofa, fridge, P.CLASS_DOOR_FRAME], jnp.int32)
     lab = jax.jit(semantic_labels)(seg, box_class)
     np.testing.assert_array_equal(lab, [[P.CLASS_FLOOR, P.CLASS_CEILING, P.CLASS_VOID, P.CLASS_WALL],
-                                        [P.CLASS_FURNITURE, P.CLASS_SMALL_OBJECT, P.CLASS_WALL_OBJECT, P.CLASS_SMALL_OBJECT]])
+                                        [sofa, fridge, P.CLASS_DOOR_FRAME, fridge]])
     assert SEMANTIC_CLASSES[P.CLASS_WALL] == "wall" and len(SEMANTIC_CLASSES) == NUM_SEMANTIC_CLASSES
+    # every catalogue kind is its own class, after void, floor, ceiling, wall and door frame
+    from mindjax.scenes.catalogue import OBJECT_NAMES
+    assert SEMANTIC_CLASSES[P.FIRST_KIND_CLASS:] == OBJECT_NAMES and NUM_SEMANTIC_CLASSES == 5 + len(OBJECT_NAMES)
 
 
 def test_box_classes_of_a_house():
-    from mindjax.scenes.catalogue import KIND_INDEX, OBJECT_KINDS
     from mindjax.scenes.house import generate_house
     from mindjax.scenes import HouseConfig
 
@@ -65,10 +73,13 @@ def test_box_classes_of_a_house():
     n = len(house.box_object)
     assert bc.shape == (128,) and bc.dtype == np.int32
     assert np.all(bc[n:] == P.CLASS_VOID)
-    assert np.all(bc[:n][np.asarray(house.box_object) < 0] == P.CLASS_WALL)
-    want = {"floor": P.CLASS_FURNITURE, "on": P.CLASS_SMALL_OBJECT, "wall": P.CLASS_WALL_OBJECT}
+    walls = np.asarray(house.box_object) < 0
+    bottom = np.asarray(house.box_center)[:, 2] - np.asarray(house.box_half)[:, 2]
+    lintel = walls & (bottom > 1e-3)
+    assert lintel.sum() == len(house.doors) > 0  # one lintel over every doorway
+    assert np.all(bc[:n][lintel] == P.CLASS_DOOR_FRAME) and np.all(bc[:n][walls & ~lintel] == P.CLASS_WALL)
     for o in house.objects:
-        assert all(bc[b] == want[OBJECT_KINDS[KIND_INDEX[o.kind]].placement] for b in o.boxes)
+        assert all(SEMANTIC_CLASSES[bc[b]] == o.kind for b in o.boxes)
     with pytest.raises(ValueError, match="max_boxes"):
         box_classes(house, 4)
 
@@ -85,8 +96,9 @@ def test_loss_and_gradients(small):
     # near-uniform logits at init: the cross-entropy is about log(K)
     assert abs(float(parts["semantic"]) - np.log(NUM_SEMANTIC_CLASSES)) < 0.5
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
-    for head in ("rgb", "depth", "semantic", "enc_conv0"):
-        assert max(float(jnp.abs(x).max()) for x in jax.tree.leaves(g[head])) > 0
+    # every parameter receives a gradient (a layer after the map that no head reads would get none)
+    dead = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_leaves_with_path(g) if not float(jnp.abs(x).max()) > 0]
+    assert not dead, f"parameters with an all-zero gradient: {dead}"
 
 
 def test_perception_config_checks():

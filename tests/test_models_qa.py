@@ -1,6 +1,7 @@
 """The QA model (mindjax.models.qa) and the baselines (mindjax.models.baselines): shapes, masks,
-attention weights, the mental image in place of the oldest frame, jit/vmap, gradients; the
-blindfold answers from the question alone."""
+spatial attention weights, product fusion (no answer from the question alone), dropout, the mental
+image in place of the oldest frame, jit/vmap, gradients; the blindfold answers from the question
+alone."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import pytest
 from mindjax.models import Blindfold, QAConfig, QAModel, QuestionConfig, blindfold_config, with_mental_image
 
 Q = QuestionConfig(vocab_size=30, max_len=6, embed_dim=8, hidden=12)
-CFG = QAConfig(question=Q, image_dim=16, hidden=12, num_answers=7)
+CFG = QAConfig(question=Q, image_dim=16, image_positions=4, hidden=12, num_answers=7)  # 4 cells x 4 channels
 TOKENS = jnp.array([[3, 4, 5, 0, 0, 0], [7, 8, 9, 10, 0, 0]], jnp.int32)
 
 
@@ -27,7 +28,7 @@ def qa():
 def test_default_shapes():
     model = QAModel()
     params = jax.eval_shape(model.init, jax.random.key(0))
-    out = jax.eval_shape(model.answer, params, jnp.zeros((2, 5, 128)), jnp.ones((2, 5), bool), TOKENS)
+    out = jax.eval_shape(model.answer, params, jnp.zeros((2, 5, 2048)), jnp.ones((2, 5), bool), TOKENS)
     assert out.shape == (2, 172) and out.dtype == jnp.float32
     assert params["question"]["lstm1"]["hi"]["kernel"].shape == (128, 128)
 
@@ -43,6 +44,11 @@ def test_answer_masks_and_attention(qa):
     att = model.attention(params, feats, mask, TOKENS)
     np.testing.assert_allclose(att.sum(-1), 1.0, rtol=1e-5)
     assert np.all(np.asarray(att)[1, :2] == 0)
+    # the attention is spatial: one weight per cell of every frame, summing to the frame's weight
+    spatial = model.spatial_attention(params, feats, mask, TOKENS)
+    assert spatial.shape == (2, 5, 4)
+    np.testing.assert_allclose(spatial.sum(-1), att, rtol=1e-5)
+    assert float(np.ptp(np.asarray(spatial)[0, 0])) > 0  # cells of one frame are weighted apart
     # the attention has no position term: the frame order does not matter
     perm = jnp.array([4, 2, 0, 3, 1])
     np.testing.assert_allclose(answer(params, feats[:, perm], mask[:, perm], TOKENS), logits, atol=1e-5)
@@ -73,6 +79,52 @@ def test_mental_image_takes_the_oldest_slot(qa):
     np.testing.assert_array_equal(m4, [[False, False, False, False, True], [False, False, True, True, True]])
 
 
+def test_frame_level_attention_is_a_switch(qa):
+    import dataclasses
+
+    _, _, feats, _ = qa
+    model = QAModel(dataclasses.replace(CFG, attention="frame"))
+    params = model.init(jax.random.key(0))
+    mask = jnp.array([[True] * 5, [False, False, True, True, True]])
+    spatial = model.spatial_attention(params, feats, mask, TOKENS)
+    assert spatial.shape == (2, 5, 1)  # one weight per whole frame
+    np.testing.assert_allclose(model.attention(params, feats, mask, TOKENS).sum(-1), 1.0, rtol=1e-5)
+    assert params["image_proj"]["kernel"].shape == (16, 12)  # the whole map projected as one vector
+    with pytest.raises(ValueError, match="QAConfig.attention"):
+        QAConfig(attention="pixel")
+
+
+def test_product_fusion_needs_the_image(qa):
+    """With the image projection zeroed the attended image feature is 0, and through the product
+    the question alone moves no logit: the answer cannot be read from the question text."""
+    model, params, feats, answer = qa
+    mask = jnp.ones((2, 5), bool)
+    assert float(np.ptp(np.asarray(answer(params, feats, mask, TOKENS)), axis=0).max()) > 1e-4
+    blind = jax.tree.map(lambda x: x, params)
+    blind["image_proj"] = jax.tree.map(jnp.zeros_like, params["image_proj"])
+    logits = answer(blind, feats, mask, TOKENS)
+    np.testing.assert_allclose(logits[0], logits[1], atol=1e-6)  # two different questions, one answer
+    # and for one question, other frames give other logits
+    other = answer(params, feats[::-1], mask, TOKENS)
+    assert float(jnp.abs(other - answer(params, feats, mask, TOKENS)).max()) > 1e-4
+
+
+def test_dropout_only_with_a_key(qa):
+    model, params, feats, answer = qa
+    mask = jnp.ones((2, 5), bool)
+    det = answer(params, feats, mask, TOKENS)
+    np.testing.assert_allclose(model.answer(params, feats, mask, TOKENS, dropout_key=None), det, atol=1e-6)
+    a = model.answer(params, feats, mask, TOKENS, dropout_key=jax.random.key(1))
+    b = model.answer(params, feats, mask, TOKENS, dropout_key=jax.random.key(2))
+    assert float(jnp.abs(a - b).max()) > 1e-5 and float(jnp.abs(a - det).max()) > 1e-5
+    with pytest.raises(TypeError, match="typed PRNG key"):
+        model.answer(params, feats, mask, TOKENS, dropout_key=jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="QAConfig.dropout"):
+        QAConfig(dropout=1.0)
+    with pytest.raises(ValueError, match="QAConfig.image_dim"):
+        QAConfig(image_dim=30, image_positions=16)
+
+
 def test_gradients_finite(qa):
     model, params, feats, _ = qa
     labels = jnp.array([1, 5])
@@ -83,7 +135,10 @@ def test_gradients_finite(qa):
 
     gp, gf = jax.jit(jax.grad(loss, argnums=(0, 1)))(params, feats)
     assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(gp))
-    assert float(jnp.abs(gf).max()) > 0 and float(jnp.abs(gp["question"]["embed"]["embedding"]).max()) > 0
+    assert float(jnp.abs(gf).max()) > 0
+    # every parameter receives a gradient
+    dead = [jax.tree_util.keystr(p) for p, x in jax.tree_util.tree_leaves_with_path(gp) if not float(jnp.abs(x).max()) > 0]
+    assert not dead, f"parameters with an all-zero gradient: {dead}"
 
 
 def test_blindfold_is_a_config_switch():

@@ -1,12 +1,16 @@
 """The PACMAN navigator (EmbodiedQA), optionally planning in MIND (paper, Sec. 4).
 
+The image input is the frozen perception CNN's flattened feature map; the navigator's own
+trainable layer `image_proj` (Dense + ReLU, `image_embed_dim`) reads it (EmbodiedQA: each model
+owns the fc layer over the frozen CNN's map), and both heads below take that embedding.
+
 Planner: a recurrent cell (`rnn="lstm"`, the paper; `"gru"`, the EmbodiedQA
-code) over [image feature, question encoding, embedding of the previous planner
+code) over [image embedding, question encoding, embedding of the previous planner
 action, and — when `use_mind` — the imagery model's hidden state h_t], through
 a ReLU input layer. Heads: logits over the 4 actions {0 forward, 1 turn left,
 2 turn right, 3 stop} and a value estimate for the critic.
 
-Controller: an MLP over [planner hidden state, image feature, embedding of the
+Controller: an MLP over [planner hidden state, image embedding, embedding of the
 planner's action] giving two logits, {0 return control, 1 continue (carry the
 action out once more)}.
 
@@ -43,7 +47,8 @@ STOP = 3
 
 @dataclasses.dataclass(frozen=True)
 class NavigatorConfig:
-    image_dim: int = 128  # PerceptionConfig.feature_dim
+    image_dim: int = 2048  # PerceptionConfig.feature_dim (the flattened feature map)
+    image_embed_dim: int = 128  # the navigator's own projection of that map
     question_dim: int = 128  # QuestionConfig.hidden
     mind_dim: int = 512  # ImageryConfig.hidden
     use_mind: bool = True  # False: the PACMAN baseline
@@ -56,7 +61,7 @@ class NavigatorConfig:
     max_repeats: int = 5  # a planner action is carried out at most this many times in a row
 
     def __post_init__(self):
-        C.positive_int(self, "image_dim", "question_dim", "mind_dim", "hidden", "input_dim", "action_embed_dim",
+        C.positive_int(self, "image_dim", "image_embed_dim", "question_dim", "mind_dim", "hidden", "input_dim", "action_embed_dim",
                        "controller_hidden", "num_actions", "max_repeats")
         if not isinstance(self.use_mind, bool):
             C.bad(self, "use_mind", "must be a bool")
@@ -76,6 +81,7 @@ class _NavigatorModule(nn.Module):
     def setup(self):
         c = self.config
         self.action_embed = nn.Embed(c.num_actions + 1, c.action_embed_dim, name="action_embed")
+        self.image_proj = nn.Dense(c.image_embed_dim, name="image_proj")
         self.planner_in = nn.Dense(c.input_dim, name="planner_in")
         self.cell = (nn.OptimizedLSTMCell(c.hidden, name="planner_lstm") if c.rnn == "lstm"
                      else nn.GRUCell(c.hidden, name="planner_gru"))
@@ -85,7 +91,7 @@ class _NavigatorModule(nn.Module):
         self.ctrl_out = nn.Dense(2, name="controller_out")
 
     def planner(self, carry, image, question, prev_action, mind):
-        parts = [image, question, self.action_embed(prev_action)]
+        parts = [nn.relu(self.image_proj(image)), question, self.action_embed(prev_action)]
         if self.config.use_mind:
             parts.append(mind)
         x = nn.relu(self.planner_in(jnp.concatenate(parts, axis=-1)))
@@ -93,7 +99,7 @@ class _NavigatorModule(nn.Module):
         return carry, self.policy(h), self.value(h)[..., 0]
 
     def controller(self, h, image, action):
-        x = jnp.concatenate([h, image, self.action_embed(action)], axis=-1)
+        x = jnp.concatenate([h, nn.relu(self.image_proj(image)), self.action_embed(action)], axis=-1)
         return self.ctrl_out(nn.relu(self.ctrl_hidden(x)))
 
     def __call__(self, carry, image, question, prev_action, mind):

@@ -1,32 +1,31 @@
-"""The image encoder of the navigator and QA model: a CNN pretrained multi-task (EmbodiedQA).
+"""The image encoder of the navigator, the QA model and the planned reward: a CNN pretrained
+multi-task (EmbodiedQA), then frozen.
 
-Encoder: 4 stride-2 convolutions (kernel 4, ReLU) to a (S/16, S/16, C) map; the
-feature is a linear layer + ReLU of the flattened map (`feature_dim`, 128).
-Three decoders read the map during pretraining — RGB reconstruction, depth and
-the semantic class of every pixel — each a stack of 4 stride-2 transposed
-convolutions (sub-pixel form by default, `upsample="transpose"` for
-`nn.ConvTranspose`; see mindjax.models.vae). The camera gives depth and segmentation for free
-(`mindjax.sim.camera.Frame`). After pretraining the encoder is frozen: the
-navigator and the QA model take *features* as inputs, so the perception
-parameters are not in their pytrees.
+Encoder: 4 stride-2 convolutions (kernel 4, ReLU) to a (S/16, S/16, C) map. The *features* it
+hands on are that map, flattened (`PerceptionConfig.feature_dim` = (S/16)^2 * channels[-1]; the
+positions stay in row-major order, `feature_positions` of them, `feature_channels` each). Every
+model that reads them owns its trainable projection (EmbodiedQA: the frozen CNN returns its conv
+map, each model has its own fc layer), so no downstream input passes through a layer that nothing
+trained. Three decoders read the same map during pretraining — RGB reconstruction, depth and the
+semantic class of every pixel — each a stack of 4 stride-2 transposed convolutions (sub-pixel form
+by default, `upsample="transpose"` for `nn.ConvTranspose`; see mindjax.models.vae). The camera
+gives depth and segmentation for free (`mindjax.sim.camera.Frame`).
 
-Semantic classes (`SEMANTIC_CLASSES`, per pixel):
+Semantic classes (`SEMANTIC_CLASSES`, per pixel), EmbodiedQA's per-object-class segmentation:
 
     0 void          the ray leaves the house (segmentation SEG_VOID = -3), or a padding box
     1 floor         SEG_FLOOR = -1
     2 ceiling       SEG_CEILING = -2
-    3 wall          wall boxes, door frames and lintels (box_object == -1)
-    4 furniture     parts of objects that stand on the floor (catalogue placement "floor")
-    5 small_object  parts of objects put on a surface (placement "on")
-    6 wall_object   parts of objects hung on a wall (placement "wall")
+    3 wall          wall boxes that stand on the floor (box_object == -1)
+    4 door_frame    the lintel over a doorway (a wall box that does not reach the floor)
+    5 ..            one class per catalogue kind (mindjax.scenes.catalogue.OBJECT_NAMES, 66)
 
 `box_classes(house, max_boxes)` gives each box's class (NumPy, once per house);
-`semantic_labels(segmentation, box_class)` maps a Frame's segmentation to
-classes inside jit.
+`semantic_labels(segmentation, box_class)` maps a Frame's segmentation to classes inside jit.
 
-Loss (batch means): rgb = per-pixel squared error summed over channels and
-averaged over pixels; depth = squared error of depth / depth_scale averaged
-over pixels; semantic = per-pixel cross-entropy; total = weighted sum.
+Loss (batch means): rgb = per-pixel squared error summed over channels and averaged over pixels;
+depth = squared error of depth / depth_scale averaged over pixels; semantic = per-pixel
+cross-entropy; total = weighted sum.
 """
 
 from __future__ import annotations
@@ -39,24 +38,27 @@ import jax.numpy as jnp
 import numpy as np
 
 from mindjax.models import _common as C
+from mindjax.scenes.catalogue import KIND_INDEX, OBJECT_NAMES
 
-SEMANTIC_CLASSES = ("void", "floor", "ceiling", "wall", "furniture", "small_object", "wall_object")
-CLASS_VOID, CLASS_FLOOR, CLASS_CEILING, CLASS_WALL, CLASS_FURNITURE, CLASS_SMALL_OBJECT, CLASS_WALL_OBJECT = range(7)
+SEMANTIC_CLASSES = ("void", "floor", "ceiling", "wall", "door_frame") + tuple(OBJECT_NAMES)
+CLASS_VOID, CLASS_FLOOR, CLASS_CEILING, CLASS_WALL, CLASS_DOOR_FRAME = range(5)
+FIRST_KIND_CLASS = 5
 NUM_SEMANTIC_CLASSES = len(SEMANTIC_CLASSES)
-_PLACEMENT_CLASS = {"floor": CLASS_FURNITURE, "on": CLASS_SMALL_OBJECT, "wall": CLASS_WALL_OBJECT}
 
 
 def box_classes(house, max_boxes: int) -> np.ndarray:
     """(max_boxes,) int32 semantic class of each box of `house` (padding boxes: void)."""
-    from mindjax.scenes.catalogue import KIND_INDEX, OBJECT_KINDS
-
     n = len(house.box_object)
     if n > max_boxes:
         raise ValueError(f"box_classes: the house has {n} boxes, more than max_boxes={max_boxes}")
     out = np.full(max_boxes, CLASS_VOID, np.int32)
-    obj_class = [_PLACEMENT_CLASS[OBJECT_KINDS[KIND_INDEX[o.kind]].placement] for o in house.objects]
+    kind_class = [FIRST_KIND_CLASS + KIND_INDEX[o.kind] for o in house.objects]
+    bottom = np.asarray(house.box_center)[:, 2] - np.asarray(house.box_half)[:, 2]
     for i, o in enumerate(np.asarray(house.box_object)):
-        out[i] = CLASS_WALL if o < 0 else obj_class[o]
+        if o >= 0:
+            out[i] = kind_class[o]
+        else:
+            out[i] = CLASS_DOOR_FRAME if bottom[i] > 1e-3 else CLASS_WALL
     return out
 
 
@@ -76,7 +78,6 @@ class PerceptionConfig:
     channels: tuple[int, ...] = (32, 64, 128, 128)  # the 4 encoder convolutions
     kernel: int = 4
     upsample: str = "subpixel"  # decoders' stride-2 transposed convolutions (see mindjax.models.vae)
-    feature_dim: int = 128  # the image feature the navigator and QA model read
     num_classes: int = NUM_SEMANTIC_CLASSES
     depth_scale: float = 10.0  # m; depth targets are depth / depth_scale
     rgb_weight: float = 1.0
@@ -84,7 +85,7 @@ class PerceptionConfig:
     semantic_weight: float = 1.0
 
     def __post_init__(self):
-        C.positive_int(self, "image_size", "kernel", "feature_dim", "num_classes")
+        C.positive_int(self, "image_size", "kernel", "num_classes")
         C.positive_ints(self, "channels", exact_len=4)
         if self.image_size % 16:
             C.bad(self, "image_size", "must be a multiple of 16 (4 stride-2 convolutions)")
@@ -94,6 +95,20 @@ class PerceptionConfig:
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
                 C.bad(self, f, "must be a number >= 0")
+
+    @property
+    def feature_positions(self) -> int:
+        """Cells of the encoder's output map, (image_size / 16)^2."""
+        return (self.image_size // 16) ** 2
+
+    @property
+    def feature_channels(self) -> int:
+        return self.channels[-1]
+
+    @property
+    def feature_dim(self) -> int:
+        """Length of the flattened feature map the downstream models read."""
+        return self.feature_positions * self.feature_channels
 
 
 class _Decoder(nn.Module):
@@ -117,7 +132,6 @@ class _PerceptionModule(nn.Module):
         c = self.config
         k = (c.kernel, c.kernel)
         self.enc = [nn.Conv(ch, k, strides=(2, 2), padding="SAME", kernel_init=C.conv_kernel_init, name=f"enc_conv{i}") for i, ch in enumerate(c.channels)]
-        self.feat = nn.Dense(c.feature_dim, name="feature")
         up = tuple(reversed(c.channels[:-1]))
         self.rgb_dec = _Decoder(up + (3,), c.kernel, c.upsample, name="rgb")
         self.depth_dec = _Decoder(up + (1,), c.kernel, c.upsample, name="depth")
@@ -132,14 +146,13 @@ class _PerceptionModule(nn.Module):
     def features(self, frames):
         x, lead = C.flatten_images(frames)
         x = self.encode_map(x)
-        return C.unflatten(nn.relu(self.feat(x.reshape((x.shape[0], -1)))), lead)
+        return C.unflatten(x.reshape((x.shape[0], -1)), lead)
 
     def predict(self, frames):
         x, lead = C.flatten_images(frames)
         z = self.encode_map(x)
-        f = nn.relu(self.feat(z.reshape((z.shape[0], -1))))
         return {
-            "features": C.unflatten(f, lead),
+            "features": C.unflatten(z.reshape((z.shape[0], -1)), lead),
             "rgb": C.unflatten(nn.sigmoid(self.rgb_dec(z)), lead),
             "depth": C.unflatten(self.depth_dec(z)[..., 0], lead),  # in units of depth_scale
             "semantic_logits": C.unflatten(self.sem_dec(z), lead),
@@ -162,7 +175,8 @@ class PerceptionCNN(C.PureModel):
         return self.module.init(key, jnp.zeros((1, s, s, 3), jnp.float32))["params"]
 
     def features(self, params, frames):
-        """frames (..., S, S, 3) in [0, 1] -> image features (..., feature_dim) float32."""
+        """frames (..., S, S, 3) in [0, 1] -> the flattened encoder map (..., feature_dim) float32
+        (`feature_positions` cells of `feature_channels`, row-major)."""
         C.check_image("PerceptionCNN.features", frames, self.config.image_size, "PerceptionConfig")
         return self.module.apply({"params": params}, jnp.asarray(frames, jnp.float32), method=_PerceptionModule.features)
 

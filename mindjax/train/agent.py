@@ -69,6 +69,7 @@ class AgentConfig:
             ("navigator.question_dim", n.question_dim, q.hidden, "question.hidden"),
             ("navigator.mind_dim", n.mind_dim, im.hidden, "imagery.hidden"),
             ("qa.image_dim", a.image_dim, p.feature_dim, "perception.feature_dim"),
+            ("qa.image_positions", a.image_positions, p.feature_positions, "perception.feature_positions"),
             ("navigator.use_mind", n.use_mind, self.variant == "mind", "variant == 'mind'"),
             ("qa.use_vision", a.use_vision, self.variant != "blindfold", "variant != 'blindfold'"),
             ("qa.question.vocab_size", a.question.vocab_size, q.vocab_size, "question.vocab_size"),
@@ -95,21 +96,20 @@ class AgentConfig:
         if size not in ("paper", "small"):
             raise ValueError(f"AgentConfig.create: size must be 'paper' or 'small' (got {size!r})")
         small = size == "small"
-        feat = 32 if small else 128
         latent = 32 if small else 128
         mind_hidden = 64 if small else 512
         q_hidden = 32 if small else 128
-        per = PerceptionConfig(image_size=image_size, feature_dim=feat,
-                               channels=(8, 16, 16, 32) if small else PerceptionConfig().channels)
+        per = PerceptionConfig(image_size=image_size, channels=(16, 32, 32, 64) if small else PerceptionConfig().channels)
+        feat = per.feature_dim
         vae = VAEConfig(image_size=image_size, latent_dim=latent,
                         channels=(8, 16, 32, 32) if small else VAEConfig().channels)
         im = ImageryConfig(latent_dim=latent, hidden=mind_hidden)
         q = QuestionConfig(vocab_size=vocab_size, max_len=max_len, hidden=q_hidden, embed_dim=16 if small else 64,
                            kind="bow" if variant == "blindfold" else "lstm")
-        nav = NavigatorConfig(image_dim=feat, question_dim=q_hidden, mind_dim=mind_hidden, use_mind=variant == "mind",
+        nav = NavigatorConfig(image_dim=feat, image_embed_dim=32 if small else 128, question_dim=q_hidden, mind_dim=mind_hidden, use_mind=variant == "mind",
                               hidden=32 if small else 256, input_dim=32 if small else 256,
                               action_embed_dim=8 if small else 32, controller_hidden=32 if small else 256)
-        qa = QAConfig(question=q, image_dim=feat, hidden=32 if small else 128, num_answers=num_answers,
+        qa = QAConfig(question=q, image_dim=feat, image_positions=per.feature_positions, num_answers=num_answers,
                       use_vision=variant != "blindfold")
         return cls(variant=variant, perception=per, vae=vae, imagery=im, question=q, navigator=nav, qa=qa)
 
