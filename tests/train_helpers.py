@@ -15,9 +15,11 @@ from mindjax.train.config import STAGES, load_config
 SMALL = {"agent.size": "small", "bc.window": 12, "a2c.max_actions": 12, "reinforce.max_actions": 12}
 
 # the fixture run (`mind_run` in conftest): every stage once, in order, logged at every update
-RUN_STEPS = {"perception": 20, "vae": 20, "imagery": 20, "qa": 20, "bc": 20, "a2c": 6, "reinforce": 6}
-RUN_LR = {"perception": 3e-3, "vae": 1e-3, "imagery": 3e-3, "qa": 1e-2, "bc": 5e-3, "a2c": 1e-3, "reinforce": 1e-3}
-RUN_BATCH = {"qa": 8}  # the QA loss is noisy over 4 questions
+# qa trains on frozen features computed once (mindjax.train.cache): its updates cost little, and it
+# trains long enough to answer held-out questions from what it sees (tests/test_train_qa.py)
+RUN_STEPS = {"perception": 40, "vae": 20, "imagery": 20, "qa": 400, "bc": 20, "a2c": 6, "reinforce": 6}
+RUN_LR = {"perception": 3e-3, "vae": 1e-3, "imagery": 3e-3, "qa": 3e-3, "bc": 5e-3, "a2c": 1e-3, "reinforce": 1e-3}
+RUN_BATCH = {"qa": 16}  # the QA loss is noisy over 4 questions
 
 
 def run_overrides(**extra):

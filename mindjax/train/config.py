@@ -55,6 +55,7 @@ class StageConfig:
     checkpoint_every: int = 50
     split: str = "train"  # the questions trained on (the few-shot experiment trains on "val")
     questions: int = 0  # train on the first N questions of a fixed (seed-free) shuffle of the split; 0: all
+    cache: bool = True  # stages with frozen inputs compute them once (mindjax.train.cache); False: every update
 
     def __post_init__(self):
         _pos_int(self, "steps", "batch_size", "log_every", "checkpoint_every")
@@ -63,10 +64,13 @@ class StageConfig:
             _bad(self, "split", "must be 'train', 'val' or 'test'")
         if isinstance(self.questions, bool) or not isinstance(self.questions, int) or self.questions < 0:
             _bad(self, "questions", "must be an integer >= 0")
+        if not isinstance(self.cache, bool):
+            _bad(self, "cache", "must be a bool")
 
 
 @dataclasses.dataclass(frozen=True)
 class PerceptionStageConfig(StageConfig):
+    steps: int = 1500
     batch_size: int = 32
     lr: float = 1e-3
 
@@ -96,8 +100,18 @@ class ImageryStageConfig(StageConfig):
 
 @dataclasses.dataclass(frozen=True)
 class QAStageConfig(StageConfig):
+    steps: int = 6000  # on frozen features computed once (mindjax.train.cache): about 2 minutes on 2 cores
     batch_size: int = 32
     lr: float = 1e-3
+    val_every: int = 100  # updates between accuracy checks on the val split (0: no validation)
+    patience: int = 15  # stop after this many checks without a better val accuracy (0: never stop early)
+
+    def __post_init__(self):
+        super().__post_init__()
+        for f in ("val_every", "patience"):
+            v = getattr(self, f)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+                _bad(self, f, "must be an integer >= 0")
 
 
 @dataclasses.dataclass(frozen=True)

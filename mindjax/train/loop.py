@@ -38,8 +38,9 @@ from mindjax.scenes.house import generate_house
 from mindjax.sim.camera import CameraConfig
 from mindjax.train import a2c, bc, imagery, perception, qa, reinforce, vae
 from mindjax.train.agent import Agent, AgentConfig
+from mindjax.train.cache import build_cache
 from mindjax.train.checkpoint import (
-    Checkpoints, CheckpointConfigError, TrainState, check_finite, config_to_dict,
+    Checkpoints, CheckpointConfigError, TrainState, check_finite, config_to_dict, params_sha256,
 )
 from mindjax.train.config import STAGES, TrainConfig
 from mindjax.train.parallel import DataParallel
@@ -53,7 +54,7 @@ assert tuple(STAGE_DEFS) == STAGES
 PRODUCERS = {"perception": ("perception",), "vae": ("vae",), "imagery": ("imagery",), "qa": ("qa",),
              "navigator": ("a2c", "reinforce", "bc"), "question": ("a2c", "reinforce", "bc")}
 # fields of a stage config that do not change what a checkpoint holds
-_CADENCE = ("steps", "log_every", "checkpoint_every")
+_CADENCE = ("steps", "log_every", "checkpoint_every", "cache")
 
 
 class StageOrderError(RuntimeError):
@@ -94,6 +95,8 @@ class StageData:
     def __init__(self, ds: Dataset, batch_size: int, seed: int, box_class: bool = False, split: str = "train",
                  questions: int = 0):
         self.loader = Loader(ds, split, batch_size)
+        self.split_name, self.dataset_path = split, os.path.abspath(ds.path)
+        self.cache = None  # {leaf: (n_pool, ...)} frozen inputs (mindjax.train.cache), handed out as batch["cache"]
         if questions:
             if questions > len(self.loader.indices):
                 raise ValueError(f"questions: the {split!r} split has {len(self.loader.indices)} questions, "
@@ -122,6 +125,8 @@ class StageData:
             valid = np.r_[valid, np.zeros(b - len(idx), bool)]
             idx = np.r_[idx, np.resize(order, b - len(idx))]
         out = {"batch": self.loader.batch(idx, valid)}
+        if self.cache is not None:
+            out["cache"] = jax.tree.map(lambda a: jnp.asarray(a[idx]), self.cache)
         if self.box_class is not None:
             out["box_class"] = jnp.asarray(self.box_class[self.house[idx]])
         return out
@@ -129,11 +134,24 @@ class StageData:
 
 # ----------------------------------------------------------------------------- parameters
 
+def _validates(stage: Stage, scfg) -> bool:
+    return stage.validate is not None and getattr(scfg, "val_every", 0) > 0
+
+
+def _val_extra(params) -> dict:
+    """The early-stopping record of a validated stage, carried (and checkpointed) in state.extra."""
+    return {"best": jnp.float32(-1.0), "best_step": jnp.int32(0), "stale": jnp.int32(0), "stopped": jnp.bool_(False),
+            "params": params}
+
+
 def template_state(stage: Stage, ctx: StageContext, key) -> TrainState:
     from mindjax.train.stage import make_optimizer
 
     params = ctx.agent.init(key, stage.trains)
-    return TrainState.create(params, make_optimizer(ctx.config), key, extra=stage.init_extra(ctx))
+    extra = stage.init_extra(ctx)
+    if _validates(stage, ctx.config):
+        extra = {**extra, "val": _val_extra(params)}
+    return TrainState.create(params, make_optimizer(ctx.config), key, extra=extra)
 
 
 def _finished(run_path: str, stage: str) -> bool:
@@ -207,6 +225,31 @@ def _jitted_update(stage: Stage, ctx: StageContext, devices: tuple):
     return DataParallel(list(devices)).jit(update_fn, donate_argnums=(0,))
 
 
+@functools.lru_cache(maxsize=32)
+def _jitted_validation(stage: Stage, ctx: StageContext):
+    """(params, frozen, extra, batch) -> (the stage's `validate` metric, valid questions) on one batch,
+    deterministic (loss called with key=None)."""
+
+    def score(params, frozen, extra, batch):
+        everything = {**frozen, **params}
+        data = stage.prepare(ctx, everything, batch, jax.random.key(0), extra)
+        _, metrics = stage.loss(ctx, everything, data, extra, None)
+        n = jnp.sum(batch["batch"].valid.astype(jnp.float32))
+        return metrics[stage.validate] * n, n
+
+    return jax.jit(score)
+
+
+def validation_score(stage: Stage, ctx: StageContext, params, frozen, extra, batches: "StageData") -> float:
+    """The stage's `validate` metric over every question of `batches` (one pass, padding excluded)."""
+    fn = _jitted_validation(stage, ctx)
+    total, count = 0.0, 0.0
+    for i in range(len(batches.loader)):
+        t, n = jax.device_get(fn(params, frozen, extra, batches.batch_at(i)))
+        total, count = total + float(t), count + float(n)
+    return total / max(count, 1.0)
+
+
 def _progress(total, initial, desc, quiet):
     if quiet:
         return None
@@ -259,12 +302,19 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         update = _jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
         batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
                             questions=scfg.questions)
+        validating = _validates(stage, scfg)
+        val_batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val") if validating else None
+        if stage.frozen_inputs is not None and scfg.cache:
+            for data in (batches, val_batches):
+                if data is not None:
+                    data.cache = build_cache(stage, ctx, frozen, data, progress=not quiet)
+        stopped = validating and bool(jax.device_get(state.extra["val"]["stopped"]))
         bar = _progress(scfg.steps, step0, f"{stage_name}", quiet)
         frames_per_update = stage.frames(ctx)
         last = {}
         t_log, n_log = time.monotonic(), 0
         t_start = time.monotonic()
-        for step in range(step0, scfg.steps):
+        for step in range(step0, scfg.steps if not stopped else step0):
             state, metrics = update(state, frozen, dp.shard(batches.batch_at(step)))
             metrics = jax.device_get(metrics)
             losses = {k: v for k, v in metrics.items() if "loss" in k or k in ("recon", "kl", "nll", "ce", "rgb",
@@ -275,8 +325,15 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
             check_finite({"grad_norm": metrics["grad_norm"]}, step + 1)
             n_log += 1
             done = step + 1
+            if validating and (done % scfg.val_every == 0 or done == scfg.steps):
+                state, val = _validation_check(stage, ctx, scfg, state, frozen, val_batches, done)
+                metrics = {**metrics, **val}
+                stopped = bool(val["val_stopped"])
             last = metrics
-            if done % scfg.log_every == 0 or done == scfg.steps:
+            finish = done == scfg.steps or stopped
+            if validating and finish:  # the stage's result: its best parameters on val
+                state = state.replace(params=state.extra["val"]["params"])
+            if done % scfg.log_every == 0 or finish:
                 dt = time.monotonic() - t_log
                 rec = {k: v for k, v in metrics.items()}
                 rec["frames_per_s"] = frames_per_update * n_log / max(dt, 1e-9)
@@ -285,24 +342,49 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
                 t_log, n_log = time.monotonic(), 0
                 if bar is not None:
                     bar.set_postfix({stage.key_metric: f"{float(metrics[stage.key_metric]):.4g}"}, refresh=False)
-            if done % scfg.checkpoint_every == 0 or done == scfg.steps:
+            if done % scfg.checkpoint_every == 0 or finish:
                 ck.save(state, step=done)
             if bar is not None:
                 bar.update(1)
+            if stopped:
+                break
         if bar is not None:
             bar.close()
-        if step0 >= scfg.steps and not last:  # already finished: report the checkpoint as it is
+        if not last:  # no update ran: the stage had finished (its budget reached, or stopped early)
+            done_before = rd.read_summary().get(stage_name)
+            if done_before is not None and done_before.get("params_sha256") == params_sha256(jax.device_get(state.params)):
+                return done_before  # its summary stays as the run that trained it wrote it
             last = {r_k: v for r_k, v in (rd.read_metrics(stage_name) or [{}])[-1].items()
                     if r_k not in ("step", "stage", "frames_per_s", "updates_per_s")}  # as a run that ends here
         final = {k: v for k, v in last.items() if np.ndim(v) == 0}
         extra = {"curriculum_level": final["curriculum_level"]} if "curriculum_level" in final else {}
-        entry = rd.write_summary(stage_name, scfg.steps, final, jax.device_get(state.params),
+        final_step = scfg.steps
+        if validating:
+            v = jax.device_get(state.extra["val"])
+            final_step = int(jax.device_get(state.step))
+            extra.update(val_best=float(v["best"]), val_best_step=int(v["best_step"]), stopped_early=bool(v["stopped"]))
+        entry = rd.write_summary(stage_name, final_step, final, jax.device_get(state.params),
                                  wall_time_s=time.monotonic() - t_start, seed=seed, devices=dp.size,
                                  init_from=init_from, data=os.path.abspath(ds.path), variant=config.agent.variant,
                                  **extra)
     finally:
         ck.close()
     return entry
+
+
+def _validation_check(stage: Stage, ctx: StageContext, scfg, state: TrainState, frozen, val_batches, done: int):
+    """Score the current parameters on val; keep them as the best when they beat it, count a stale
+    check otherwise, and stop once `patience` checks in a row have not improved."""
+    rec = state.extra["val"]
+    score = validation_score(stage, ctx, state.params, frozen, state.extra, val_batches)
+    better = score > float(rec["best"])
+    stale = 0 if better else int(rec["stale"]) + 1
+    stop = scfg.patience > 0 and stale >= scfg.patience
+    new = {"best": jnp.float32(score if better else rec["best"]), "best_step": jnp.int32(done if better else rec["best_step"]),
+           "stale": jnp.int32(stale), "stopped": jnp.bool_(stop),
+           "params": jax.tree.map(jnp.copy, state.params) if better else rec["params"]}
+    state = state.replace(extra={**state.extra, "val": new})
+    return state, {f"val_{stage.validate}": score, "val_best": float(new["best"]), "val_stopped": float(stop)}
 
 
 __all__ = ["run_stage", "STAGE_DEFS", "StageData", "StageOrderError", "CheckpointConfigError", "load_stage_params",

@@ -2,7 +2,12 @@
 
 The expert's last `QAConfig.num_frames` frames are those seen at poses n-5 .. n-1 (the stop
 is taken from pose n-1, and pose n equals it); paths shorter than that are masked. The
-blindfold variant answers from the question alone."""
+blindfold variant answers from the question alone.
+
+Training uses dropout (`QAConfig.dropout`); every `QAStageConfig.val_every` updates the loop
+measures the deterministic accuracy on the val split (`Stage.validate`), keeps the best
+parameters, and stops after `QAStageConfig.patience` checks without improvement (EmbodiedQA's
+early stopping on val): the stage's result is its best checkpoint on val, not its last update."""
 
 from __future__ import annotations
 
@@ -11,8 +16,8 @@ import jax.numpy as jnp
 from mindjax.train.stage import Stage, cross_entropy, masked_mean, n_actions, render_poses
 
 
-def prepare(ctx, params, batch, key, extra):
-    batch = batch["batch"]
+def frozen_inputs(ctx, params, batch):
+    """The frozen perception features of the expert's last frames: {"feats" (B, N, F), "mask" (B, N)}."""
     agent = ctx.agent
     N = agent.config.qa.num_frames
     idx = n_actions(batch)[:, None] - N + jnp.arange(N)[None]  # (B, N) pose indices, oldest first
@@ -21,16 +26,24 @@ def prepare(ctx, params, batch, key, extra):
         feats = jnp.zeros(idx.shape + (agent.config.perception.feature_dim,), jnp.float32)
     else:
         feats = agent.features(params, render_poses(batch.scene, poses, ctx.camera).rgb)
-    return {"feats": feats, "mask": idx >= 0, "tokens": batch.tokens, "token_mask": batch.token_mask,
-            "answer": batch.answer, "valid": batch.valid}
+    return {"feats": feats, "mask": idx >= 0}
+
+
+def prepare(ctx, params, batch, key, extra):
+    b = batch["batch"]
+    inputs = batch["cache"] if "cache" in batch else frozen_inputs(ctx, params, b)
+    return {**inputs, "tokens": b.tokens, "token_mask": b.token_mask, "answer": b.answer, "valid": b.valid}
 
 
 def loss(ctx, params, data, extra, key):
-    logits = ctx.agent.qa.answer(params["qa"], data["feats"], data["mask"], data["tokens"], data["token_mask"])
+    """Cross-entropy with dropout when `key` is given; deterministic (validation) when it is None."""
+    logits = ctx.agent.qa.answer(params["qa"], data["feats"], data["mask"], data["tokens"], data["token_mask"],
+                                 dropout_key=key)
     ce = masked_mean(cross_entropy(logits, data["answer"]), data["valid"])
     acc = masked_mean((jnp.argmax(logits, -1) == data["answer"]).astype(jnp.float32), data["valid"])
     return ce, {"ce": ce, "accuracy": acc}
 
 
 STAGE = Stage(name="qa", trains=("qa",), needs=("perception",), prepare=prepare, loss=loss, key_metric="accuracy",
-              frames=lambda ctx: ctx.config.batch_size * ctx.agent.config.qa.num_frames)
+              frames=lambda ctx: ctx.config.batch_size * ctx.agent.config.qa.num_frames, validate="accuracy",
+              frozen_inputs=frozen_inputs)

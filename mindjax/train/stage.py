@@ -7,7 +7,7 @@ A stage says which models it trains and which frozen ones it reads, and gives tw
     loss(ctx, params, data, extra, key) -> (loss, metrics)  differentiated w.r.t. the trained models
 
 plus `init_extra` / `after_update` for state carried between updates (the BC curriculum, the
-REINFORCE baseline). `make_update` turns a stage into `update(state, frozen, batch) ->
+REINFORCE baseline). `loss` is called with key=None for validation (no dropout). `make_update` turns a stage into `update(state, frozen, batch) ->
 (state, metrics)`, jitted by the caller: prepare, value_and_grad(loss), clip, Adam, after_update.
 The update's randomness is `fold_in(state.key, state.step)`, so an update depends only on the
 state and the batch: a resumed run replays the same updates bit for bit.
@@ -52,6 +52,13 @@ class Stage:
     init_extra: Callable[[StageContext], dict] = lambda ctx: {}
     after_update: Callable = lambda ctx, extra, metrics, step: (extra, {})
     needs_box_classes: bool = False  # the batch carries each house's box classes (perception)
+    # a metric of `loss` (called with key=None: deterministic) to maximise on the val split; the
+    # loop then keeps the best parameters and stops early (StageConfig.val_every / patience)
+    validate: Optional[str] = None
+    # (ctx, frozen params, Batch) -> pytree of (B, ...): what prepare reads through frozen models along
+    # the expert poses; computed once per split before training (mindjax.train.cache), then handed
+    # to prepare as batch["cache"]
+    frozen_inputs: Optional[Callable] = None
 
     def needed(self, variant: str) -> tuple[str, ...]:
         """Frozen models this stage reads for an agent variant (pacman and blindfold have no MIND)."""

@@ -1,0 +1,125 @@
+"""The qa stage: frozen inputs computed once give the same training as rendering every update;
+early stopping on val keeps the best parameters as the stage's result; the answerer trained by the
+fixture run looks at the frames (it beats itself with frames shuffled across questions, on val)."""
+
+import json
+import os
+
+import jax
+import numpy as np
+import pytest
+
+import train_helpers as th
+from mindjax.data import load_dataset
+from mindjax.train import loop
+from mindjax.train.checkpoint import params_sha256
+from mindjax.train.loop import load_stage_params, run_stage
+
+
+def _qa_params(run, cfg):
+    return load_stage_params([str(run)], "qa", cfg, loop.camera_for(cfg.agent), ("qa",))["qa"]
+
+
+def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path):
+    params = {}
+    for cache in (True, False):
+        cfg = th.run_config("mind", **{"qa.cache": cache})
+        run_stage("qa", tiny, str(tmp_path / str(cache)), cfg, steps=4, quiet=True, init_from=mind_run)
+        params[cache] = _qa_params(tmp_path / str(cache), cfg)
+    a, b = jax.tree.leaves(params[True]), jax.tree.leaves(params[False])
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
+    # and they moved: four updates at the fixture's lr change every model leaf
+    init = loop.template_state(loop.STAGE_DEFS["qa"], loop.StageContext(loop.Agent(cfg.agent), cfg.qa, loop.camera_for(cfg.agent)),
+                               jax.random.fold_in(jax.random.key(0), 1)).params["qa"]
+    assert params_sha256(params[True]) != params_sha256(init)
+
+
+def test_early_stopping_keeps_the_best_val_parameters(tiny, mind_run, tmp_path, monkeypatch):
+    scores = iter([0.10, 0.30, 0.20, 0.25, 0.29, 0.5, 0.9])
+    seen = []
+
+    def scripted(stage, ctx, params, frozen, extra, batches):
+        assert batches.split_name == "val"
+        seen.append(params_sha256(jax.device_get(params)))
+        return next(scores)
+
+    monkeypatch.setattr(loop, "validation_score", scripted)
+    cfg = th.run_config("mind", **{"qa.val_every": 2, "qa.patience": 3})
+    run = tmp_path / "early"
+    entry = run_stage("qa", tiny, str(run), cfg, steps=40, quiet=True, init_from=mind_run)
+    # checks at updates 2, 4, 6, 8, 10: best 0.30 at update 4, then three checks without a better score
+    assert len(seen) == 5
+    assert entry["final_step"] == 10 and entry["stopped_early"] is True
+    assert entry["val_best"] == pytest.approx(0.30) and entry["val_best_step"] == 4
+    # the stage's result (what later stages and evaluation load) is the parameters scored at update 4
+    assert params_sha256({"qa": jax.device_get(_qa_params(run, cfg))}) == seen[1] == entry["params_sha256"]
+    recs = th.metrics(run, "qa")
+    assert [r["step"] for r in recs] == list(range(1, 11))
+    assert recs[-1]["val_best"] == pytest.approx(0.30) and recs[-1]["val_stopped"] == 1.0
+    # started again, a stopped stage stays stopped: no more updates, the same result
+    again = run_stage("qa", tiny, str(run), cfg, steps=40, quiet=True, init_from=mind_run)
+    assert again["params_sha256"] == entry["params_sha256"] and again["final_step"] == 10
+    assert len(seen) == 5
+
+
+def test_fixture_answerer_looks_at_the_frames_on_val(tiny, mind_run):
+    """The fixture run's answerer, on held-out val questions behind the expert's final frames, does
+    better with each question's own frames than with frames shuffled across questions."""
+    from mindjax.train.loop import StageData, frozen_params
+    from mindjax.train.stage import StageContext
+
+    ds = load_dataset(tiny)
+    cfg = th.run_config("mind")
+    st = loop.STAGE_DEFS["qa"]
+    ctx = StageContext(loop.Agent(cfg.agent), cfg.qa, loop.camera_for(cfg.agent))
+    frozen = frozen_params(st, cfg, ctx.camera, mind_run, None)
+    qa_params = _qa_params(mind_run, cfg)
+    data = StageData(ds, 64, 0, split="val")
+    batch = data.loader.batch(data.loader.indices)
+    inputs = jax.jit(lambda f, b: st.frozen_inputs(ctx, f, b))(frozen, batch)
+    answer = jax.jit(lambda p, f, m: ctx.agent.qa.answer(p, f, m, batch.tokens, batch.token_mask))
+    right = np.asarray(batch.answer)
+    own = np.mean(np.argmax(answer(qa_params, inputs["feats"], inputs["mask"]), -1) == right)
+    perm = np.random.default_rng(0).permutation(len(right))
+    shuffled = np.mean(np.argmax(answer(qa_params, inputs["feats"][perm], inputs["mask"][perm]), -1) == right)
+    assert own > shuffled + 0.05, (own, shuffled)
+
+
+def test_a_run_of_the_old_perception_layout_is_refused_naming_the_field(tiny, tmp_path, capsys):
+    """A run folder written when PerceptionConfig still had `feature_dim` (the Dense layer after the
+    map that nothing trained): training on it and evaluating it are refused, naming the field, and
+    nothing in it is written."""
+    import glob
+
+    from mindjax.cli import main
+
+    run = tmp_path / "old"
+    cfg = th.run_config("mind")
+    for stage in ("perception", "qa"):
+        run_stage(stage, tiny, str(run), cfg, steps=1, quiet=True)
+    for path in [str(run / "config.json")] + glob.glob(str(run / "checkpoints" / "*" / "*" / "config" / "metadata")):
+        with open(path) as f:
+            d = json.load(f)
+        d["agent"]["perception"]["feature_dim"] = 32
+        with open(path, "w") as f:
+            json.dump(d, f)
+
+    def snapshot():
+        out = {}
+        for root, _, files in os.walk(run):
+            for name in files:
+                with open(os.path.join(root, name), "rb") as fh:
+                    out[os.path.join(root, name)] = fh.read()
+        return out
+
+    before = snapshot()
+    with pytest.raises(ValueError, match="feature_dim"):
+        run_stage("qa", tiny, str(run), cfg, steps=2, quiet=True)
+    capsys.readouterr()
+    assert main(["train", "qa", "--data", tiny, "--run", str(run), "--quiet"]) == 2
+    assert "feature_dim" in capsys.readouterr().err
+    assert main(["eval", "--run", str(run), "--driver", "expert", "--limit", "2", "--quiet"]) == 2
+    assert "feature_dim" in capsys.readouterr().err
+    assert snapshot() == before
