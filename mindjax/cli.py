@@ -179,16 +179,18 @@ def cmd_eval(args) -> int:
     from mindjax.data import load_dataset
     from mindjax.eval.evaluate import evaluate, load_agent, write_eval
 
-    agent, params, info = load_agent(args.run, args.stage)
+    agent, params, info = load_agent(args.run, args.stage, need_navigator=args.driver == "agent")
     data = args.data or info["data"]
     if not data:
         raise ValueError(f"{args.run!r} does not record its dataset; pass --data DIR")
     result = evaluate(agent, params, load_dataset(data), split=args.split, max_actions=args.max_actions,
                       batch_size=args.batch_size, seed=args.seed, driver=args.driver, progress=not args.quiet,
                       limit=args.limit)
-    result.update(run=os.path.abspath(args.run), nav_stage=info["nav_stage"], variant=info["variant"])
+    result.update(run=os.path.abspath(args.run), nav_stage=info["nav_stage"], variant=info["variant"],
+                  untrained=info["untrained"])
     paths = write_eval(args.run, result)
-    print(json.dumps({"json": paths[0], "markdown": paths[1], "all": result["aggregate"]["all"]}, sort_keys=True))
+    print(json.dumps({"json": paths[0], "markdown": paths[1], "all": result["aggregate"]["all"],
+                      "by_type": result["by_type"]["all"]}, sort_keys=True))
     return 0
 
 

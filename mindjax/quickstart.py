@@ -19,7 +19,7 @@ from mindjax.rundir import fresh_run_dir
 
 # updates per stage and the stage settings of the quickstart
 BUDGET = {
-    "perception": 120, "vae": 150, "imagery": 100, "qa": 150, "bc": 300, "a2c": 30, "reinforce": 30,
+    "perception": 400, "vae": 150, "imagery": 100, "qa": 2000, "bc": 300, "a2c": 30, "reinforce": 30,
 }
 # small models and, for so few updates, larger learning rates than the paper's (VAE 1e-4, imagery
 # 1e-5, which `mindjax train` keeps as defaults)
@@ -29,9 +29,10 @@ OVERRIDES = {
     "qa.batch_size": 16, "bc.batch_size": 8, "bc.window": 20, "bc.check_every": 10, "bc.master_accuracy": 0.75, "bc.level_patience": 4,
     "a2c.batch_size": 8, "a2c.max_actions": 30, "a2c.spawn_levels": ["T-10"],
     "reinforce.batch_size": 8, "reinforce.max_actions": 30, "reinforce.spawn_levels": ["T-10"],
-    **{f"{s}.log_every": 5 for s in BUDGET}, **{f"{s}.checkpoint_every": 40 for s in BUDGET},
+    **{f"{s}.log_every": 5 for s in BUDGET}, **{f"{s}.checkpoint_every": 40 for s in BUDGET}, "qa.checkpoint_every": 500,
 }
 EVAL_MAX_ACTIONS = 50
+ORACLE = "oracle navigation (expert + MIND's QA)"
 
 
 def _plan():
@@ -71,15 +72,18 @@ def quickstart(out: str | None = None, explicit: bool = False, quiet: bool = Fal
             timings[f"{variant}/{stage}"] = time.monotonic() - t
 
     results = {}
-    for variant, run in runs.items():
-        say(f"[quickstart] evaluating {variant} on test")
+    # the two agents navigating themselves, then MIND's answerer behind the expert (the ceiling)
+    for name, run, driver in (("mind", runs["mind"], "agent"), ("pacman", runs["pacman"], "agent"),
+                              (ORACLE, runs["mind"], "expert")):
+        say(f"[quickstart] evaluating {name} on test")
         t = time.monotonic()
         agent, params, info = load_agent(run)
-        res = evaluate(agent, params, ds, "test", max_actions=EVAL_MAX_ACTIONS, batch_size=16, progress=not quiet)
-        res.update(run=os.path.abspath(run), nav_stage=info["nav_stage"], variant=variant)
+        res = evaluate(agent, params, ds, "test", max_actions=EVAL_MAX_ACTIONS, batch_size=16, progress=not quiet,
+                       driver=driver)
+        res.update(run=os.path.abspath(run), nav_stage=info["nav_stage"], variant=info["variant"])
         write_eval(run, res)
-        results[variant] = res
-        timings[f"eval/{variant}"] = time.monotonic() - t
+        results[name] = res
+        timings[f"eval/{name}"] = time.monotonic() - t
 
     say("[quickstart] writing the report")
     t = time.monotonic()
@@ -119,11 +123,14 @@ def _fmt(v):
 
 
 def _write_report(out, results, pics, timings):
+    from mindjax.eval.metrics import by_type_markdown
+
     rows = ["| agent | level | n | d_0 | d_T | d_delta | d_min | stop | episode length | accuracy | MRR |",
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for variant, res in results.items():
         for lv, a in res["aggregate"].items():
-            rows.append(f"| {variant} ({res['nav_stage']}) | {lv} | {a['n']} | " + " | ".join(
+            who = variant if res["driver"] == "expert" else f"{variant} ({res['nav_stage']})"
+            rows.append(f"| {who} | {lv} | {a['n']} | " + " | ".join(
                 _fmt(a[k]) for k in ("d_0", "d_T", "d_delta", "d_min", "stop", "episode_length", "accuracy",
                                      "reciprocal_rank")) + " |")
     rel = lambda p: os.path.relpath(p, out)  # noqa: E731
@@ -133,6 +140,10 @@ def _write_report(out, results, pics, timings):
         f"split from the T-10/30/50 spawns with at most {EVAL_MAX_ACTIONS} actions. These budgets show the",
         "pipeline working end to end; they do not train agents to the paper's level.", "",
         "## Metrics (test split)", "", *rows, "",
+        "## Answering behind the expert (test split, per question type)", "",
+        "The expert walks each episode; MIND's answerer answers from the last five frames. Chance is 1/k for",
+        "the k answers of a type (as `mindjax data stats` reports it).", "",
+        by_type_markdown(results[ORACLE]["by_type"]), "",
         "## Learning curves", "", f"![mind]({rel(pics['curves_mind'])})", f"![pacman]({rel(pics['curves_pacman'])})", "",
         "## What MIND imagines", "", f"Question: {pics['question']}", "",
         "Top: the frames the agent saw at its planner steps; bottom: the decoded mental image of the code",

@@ -20,7 +20,8 @@ import numpy as np
 from mindjax.data.expert import SPAWN_LEVELS
 from mindjax.data.loader import Loader
 from mindjax.data.storage import Dataset
-from mindjax.eval.metrics import METRIC_NAMES, aggregate, episode_metrics, in_room
+from mindjax.data.questions import QUESTION_TYPES
+from mindjax.eval.metrics import METRIC_NAMES, accuracy_by_type, aggregate, episode_metrics, in_room
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train.agent import Agent
@@ -87,22 +88,40 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
     level = np.concatenate(lev) if lev else np.zeros(0, np.int32)
     valid = np.concatenate(val) if val else np.zeros(0, bool)
     question = np.concatenate(qidx) if qidx else np.zeros(0, np.int32)
-    episodes = [{"question": int(q), "level": SPAWN_LEVELS[int(lv)], "valid": bool(v),
+    qtype = dataset[split].questions["type"][question].astype(np.int32)
+    episodes = [{"question": int(q), "level": SPAWN_LEVELS[int(lv)], "type": QUESTION_TYPES[int(t)], "valid": bool(v),
                  **{k: float(per[k][j]) for k in METRIC_NAMES}}
-                for j, (q, lv, v) in enumerate(zip(question, level, valid))]
+                for j, (q, lv, t, v) in enumerate(zip(question, level, qtype, valid))]
     return {"split": split, "driver": driver, "max_actions": max_actions, "aggregate": aggregate(per, level, valid),
+            "by_type": accuracy_by_type(per["accuracy"], qtype, level, valid, chance_accuracy(dataset), QUESTION_TYPES),
             "episodes": episodes}
+
+
+def chance_accuracy(dataset: Dataset) -> dict:
+    """{type: 1/k}: each question type's chance accuracy, as `mindjax data stats` reports it."""
+    which = "balanced" if dataset.config.balance else "unbalanced"
+    return {t: dataset.report["blindfold"][which][t]["chance"] for t in QUESTION_TYPES}
 
 
 NAV_STAGES = ("a2c", "reinforce", "bc")
 
 
-def load_agent(run: str, nav_stage: str | None = None) -> tuple[Agent, dict, dict]:
+# models the answer itself never reads: a scripted driver (expert, random, forward) needs no trained
+# navigator, so an evaluation of the answerer alone can run before any navigation stage
+_DRIVER_ONLY = ("navigator", "question", "vae", "imagery")
+
+
+def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = True) -> tuple[Agent, dict, dict]:
     """(agent, params, info) of a run folder: every model the variant uses, each from the stage that
     trained it (in this run, or in the run it took pretrained models from). The navigator comes from
-    `nav_stage`, or the last of a2c / reinforce / bc that finished. info: {"nav_stage", "data", "variant"}."""
+    `nav_stage`, or the last of a2c / reinforce / bc that finished. With `need_navigator=False` (a
+    scripted driver), a run with no finished navigation stage is evaluated too: the models only the
+    agent's own navigation reads (navigator, question, vae, imagery) that no stage has trained are
+    freshly initialised, and named in info["untrained"]. info: {"nav_stage", "data", "variant", "untrained"}."""
     import json
     import os
+
+    import jax
 
     from mindjax.train.agent import AgentConfig
     from mindjax.train.checkpoint import config_from_dict
@@ -121,8 +140,9 @@ def load_agent(run: str, nav_stage: str | None = None) -> tuple[Agent, dict, dic
     roots = [os.path.abspath(run)]  # and, through load_stage_params, the runs it took models from
     if nav_stage is None:
         nav_stage = next((s for s in NAV_STAGES if s in summary), None)
-        if nav_stage is None:
-            raise ValueError(f"{run!r}: no navigation stage has finished ({', '.join(NAV_STAGES)}); train bc first")
+        if nav_stage is None and need_navigator:
+            raise ValueError(f"{run!r}: no navigation stage has finished ({', '.join(NAV_STAGES)}); train bc first "
+                             f"(or evaluate the answerer alone with --driver expert)")
     elif nav_stage not in summary:
         raise ValueError(f"{run!r}: stage {nav_stage!r} has not finished (finished: {sorted(summary)})")
     models = ["qa", "question", "navigator"]
@@ -130,18 +150,23 @@ def load_agent(run: str, nav_stage: str | None = None) -> tuple[Agent, dict, dic
         models.append("perception")
     if agent_cfg.variant == "mind":
         models += ["vae", "imagery"]
-    params = {}
+    agent = Agent(agent_cfg)
+    params, untrained = {}, []
     for m in models:
-        producers = (nav_stage,) if m in ("navigator", "question") else PRODUCERS[m]
+        producers = ((nav_stage,) if nav_stage else ()) if m in ("navigator", "question") else PRODUCERS[m]
         for p in producers:
             got = load_stage_params(roots, p, cfg, camera, (m,))
             if got:
                 params.update(got)
                 break
         else:
-            raise ValueError(f"{run!r}: no finished stage holds the {m!r} parameters ({' / '.join(producers)})")
-    data = summary.get(nav_stage, {}).get("data")
-    return Agent(agent_cfg), params, {"nav_stage": nav_stage, "data": data, "variant": agent_cfg.variant}
+            if need_navigator or m not in _DRIVER_ONLY:
+                raise ValueError(f"{run!r}: no finished stage holds the {m!r} parameters ({' / '.join(PRODUCERS[m])})")
+            params.update(agent.init(jax.random.key(0), (m,)))
+            untrained.append(m)
+    data = next((summary[s].get("data") for s in ((nav_stage,) if nav_stage else ()) + ("qa", "perception")
+                 if s in summary and summary[s].get("data")), None)
+    return agent, params, {"nav_stage": nav_stage, "data": data, "variant": agent_cfg.variant, "untrained": untrained}
 
 
 def write_eval(run: str, result: dict) -> tuple[str, str]:
@@ -149,11 +174,11 @@ def write_eval(run: str, result: dict) -> tuple[str, str]:
     import json
     import os
 
-    from mindjax.eval.metrics import to_markdown
+    from mindjax.eval.metrics import by_type_markdown, to_markdown
 
     folder = os.path.join(run, "eval")
     os.makedirs(folder, exist_ok=True)
-    base = f"{result['split']}-{result.get('nav_stage', 'agent')}-{result['driver']}"
+    base = f"{result['split']}-{result.get('nav_stage') or 'no-navigator'}-{result['driver']}"
     name, k = base, 1
     while os.path.exists(os.path.join(folder, name + ".json")) or os.path.exists(os.path.join(folder, name + ".md")):
         k += 1
@@ -164,4 +189,6 @@ def write_eval(run: str, result: dict) -> tuple[str, str]:
     title = f"# {result.get('variant', '')} {result.get('nav_stage', '')} on {result['split']} (driver {result['driver']}, max {result['max_actions']} actions)\n\n"
     with open(mp, "w") as f:
         f.write(title + to_markdown(result["aggregate"]) + "\n")
+        if "by_type" in result:
+            f.write("\nQA accuracy per question type (chance):\n\n" + by_type_markdown(result["by_type"]) + "\n")
     return jp, mp

@@ -144,6 +144,42 @@ def aggregate(per_episode: Mapping[str, object], level, valid) -> dict:
     return out
 
 
+def accuracy_by_type(accuracy, question_type, level, valid, chance: Mapping[str, float],
+                     types: Sequence[str]) -> dict:
+    """Host-side QA accuracy per question type, per level and over all episodes.
+
+    accuracy (N,) 0/1, question_type (N,) int into `types`, level (N,) int into LEVELS, valid (N,)
+    bool; chance {type: 1/k} (the dataset's definition, `mindjax data stats`). Returns
+    {level name or "all": {type: {"accuracy": mean over valid episodes or None, "chance", "n"}}}."""
+    acc = np.asarray(accuracy, np.float64).reshape(-1)
+    qt = np.asarray(question_type).astype(np.int64).reshape(-1)
+    level = np.asarray(level).astype(np.int64).reshape(-1)
+    valid = np.asarray(valid).astype(bool).reshape(-1)
+    groups = {name: level == i for i, name in enumerate(LEVELS)}
+    groups["all"] = np.ones_like(valid)
+    out = {}
+    for name, members in groups.items():
+        row = {}
+        for i, t in enumerate(types):
+            use = members & valid & (qt == i)
+            row[t] = {"accuracy": float(acc[use].mean()) if use.any() else None, "chance": chance.get(t),
+                      "n": int(use.sum())}
+        out[name] = row
+    return out
+
+
+def by_type_markdown(by_type: Mapping[str, Mapping]) -> str:
+    """A Markdown table of `accuracy_by_type`'s output: one row per level, accuracy (chance) per type."""
+    types = list(next(iter(by_type.values()))) if by_type else []
+    lines = ["| level | " + " | ".join(f"{t} (chance)" for t in types) + " |", "|---" * (len(types) + 1) + "|"]
+    for name in (*LEVELS, "all"):
+        if name in by_type:
+            cells = [f"{_fmt(by_type[name][t]['accuracy'])} ({_fmt(by_type[name][t]['chance'])}, n={by_type[name][t]['n']})"
+                     for t in types]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def _fmt(v) -> str:
     if v is None or (isinstance(v, float) and math.isnan(v)):
         return "–"

@@ -152,7 +152,7 @@ class Experiment:
         if os.path.isfile(cache):
             with open(cache) as f:
                 return json.load(f)
-        agent, params, info = load_agent(self.run(name), nav_stage)
+        agent, params, info = load_agent(self.run(name), nav_stage, need_navigator=driver == "agent")
         b = self.budget
         res = evaluate(agent, params, self.ds, "test", max_actions=b.eval_max_actions, batch_size=b.eval_batch,
                        driver=driver, limit=b.eval_limit, seed=seed)

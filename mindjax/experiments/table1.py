@@ -5,6 +5,7 @@ the test split, mean ± std over seeds, for
     PACMAN (BC)            PACMAN (BC+REINFORCE)    PACMAN (BC+A2C)
     MIND (BC)              MIND (BC+A2C)
     forward-only, random   scripted navigators with MIND's answerer (Wijmans et al. 2019)
+    oracle navigation      the expert walks, MIND's pretrained answerer answers: the ceiling
 
 One shared pretraining run (perception, VAE, imagery model, QA, seed 0) feeds every navigator;
 navigators are trained per seed."""
@@ -25,7 +26,9 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -
     exp = Experiment(out, budget(budget_name), data, quiet, workers)
     exp.pretrain()
     rows = {k: [] for k in ("Blindfold", "PACMAN (BC)", "PACMAN (BC+REINFORCE)", "PACMAN (BC+A2C)", "MIND (BC)",
-                            "MIND (BC+A2C)", "forward-only", "random")}
+                            "MIND (BC+A2C)", "forward-only", "random", "oracle navigation (expert + QA)")}
+    # the ceiling: the shared pretraining's answerer behind the dataset's expert (no navigator trained)
+    rows["oracle navigation (expert + QA)"].append(exp.evaluate("pretrain", driver="expert"))
     for seed in exp.budget.seeds:
         blind = exp.train(f"blindfold-s{seed}", "blindfold", ("qa", "bc"), seed)
         pac = exp.train(f"pacman-s{seed}", "pacman", ("bc", "reinforce", "a2c"), seed)
