@@ -13,10 +13,12 @@ jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 from hypothesis import settings  # noqa: E402
 
-# Property tests draw the same examples on every run (CI included); no per-example deadline,
-# since the first call of a jitted function compiles.
+# Property tests draw the same examples on every run by default (CI included, so a red build is
+# reproducible); MINDJAX_HYPOTHESIS_PROFILE=random draws fresh examples on every run (more of them),
+# for a developer hunting new failures. No per-example deadline: the first call of a jitted function compiles.
 settings.register_profile("mindjax", derandomize=True, deadline=None, print_blob=True)
-settings.load_profile("mindjax")
+settings.register_profile("random", derandomize=False, deadline=None, print_blob=True, max_examples=200)
+settings.load_profile(os.environ.get("MINDJAX_HYPOTHESIS_PROFILE", "mindjax"))
 
 
 # ----------------------------------------------------------------------------- shared fixtures

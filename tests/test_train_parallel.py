@@ -45,7 +45,7 @@ for stage in ("bc", "a2c"):
             state, metrics = update(state, frozen, batch)
         leaves = jax.tree.leaves(state.params)
         res[n] = {"params": [np.asarray(x) for x in jax.device_get(leaves)],
-                  "loss": float(metrics["loss"]), "sharded": all(sharded), "n_batch_leaves": len(sharded) // UPDATES,
+                  "loss": float(metrics["loss"]), "grad_norm": float(metrics["grad_norm"]), "sharded": all(sharded), "n_batch_leaves": len(sharded) // UPDATES,
                   "params_replicated": all(len(x.sharding.device_set) == n and x.sharding.is_fully_replicated
                                            for x in leaves)}
     one, many = res[1], res[len(devices)]
@@ -57,6 +57,9 @@ for stage in ("bc", "a2c"):
         "max_abs_diff": max(float(np.max(np.abs(a - b))) for a, b in zip(one["params"], many["params"])),
         "max_abs_change": max(float(np.max(np.abs(a - b))) for a, b in zip(one["params"], init)),
         "loss": [one["loss"], many["loss"]],
+        # Adam's step barely depends on the gradient's scale, so equal parameters do not show that the
+        # devices' gradients are averaged (not summed): the gradient's norm does
+        "grad_norm": [one["grad_norm"], many["grad_norm"]],
     }
 print(json.dumps(out))
 """
@@ -77,3 +80,4 @@ def test_four_device_updates_equal_one_device(tiny):
         assert r["max_abs_change"] > 1e-4, f"{stage}: the updates changed nothing ({r})"
         assert r["allclose"], f"{stage}: 4 devices differ from 1 ({r})"
         assert abs(r["loss"][0] - r["loss"][1]) <= 1e-4 * (1 + abs(r["loss"][0])), r
+        assert r["grad_norm"][0] > 0 and abs(r["grad_norm"][0] - r["grad_norm"][1]) <= 1e-4 * r["grad_norm"][0], r

@@ -184,8 +184,25 @@ def test_every_stage_logged_each_update_once_and_checkpointed(mind_run):
         assert summary[s]["final_step"] == th.RUN_STEPS[s]
         assert all(r["frames_per_s"] > 0 for r in recs)
         assert os.path.isdir(os.path.join(mind_run, "checkpoints", s, str(th.RUN_STEPS[s]))), s
-    # every stage trains its own models: no two stages end with the same parameters
-    assert len({summary[s]["params_sha256"] for s in STAGES}) == len(STAGES)
+
+
+
+def test_every_stage_moves_every_model_it_trains(mind_run):
+    """Each stage's final parameters differ, model by model, from those it started from (its fresh
+    initialisation, or the stage it starts from): a stage trained at lr 0 fails here."""
+    from mindjax.train.checkpoint import params_sha256
+
+    cfg = th.run_config("mind")
+    for s in STAGES:
+        st = STAGE_DEFS[s]
+        ctx = StageContext(Agent(cfg.agent), cfg.stage(s), camera_for(cfg.agent))
+        start = template_state(st, ctx, jax.random.fold_in(jax.random.key(0), 1)).params  # as run_stage, seed 0
+        if st.init_from:
+            start = load_stage_params([mind_run], st.init_from, cfg, ctx.camera, st.trains)
+        final = load_stage_params([mind_run], s, cfg, ctx.camera, st.trains)
+        for m in st.trains:
+            assert params_sha256(jax.device_get(final[m])) != params_sha256(jax.device_get(start[m])), (s, m)
+        assert th.summary(mind_run)[s]["params_sha256"] == params_sha256(jax.device_get(final))
 
 
 # the supervised stages whose loss falls visibly on fresh batches within 20 updates: the mean of
