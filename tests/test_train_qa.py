@@ -1,4 +1,5 @@
-"""The qa stage: frozen inputs computed once give the same training as rendering every update;
+"""The qa stage: frozen inputs computed once give the same training as rendering every update (bc
+and imagery too);
 early stopping on val keeps the best parameters as the stage's result; the answerer trained by the
 fixture run looks at the frames (it beats itself with frames shuffled across questions, on val)."""
 
@@ -20,20 +21,37 @@ def _qa_params(run, cfg):
     return load_stage_params([str(run)], "qa", cfg, loop.camera_for(cfg.agent), ("qa",))["qa"]
 
 
-def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path):
-    params = {}
+@pytest.mark.parametrize("stage", ["qa", "bc", "imagery"])
+def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path, stage):
+    from mindjax.train import cache as cache_lib
+
+    st = loop.STAGE_DEFS[stage]
+    params, built = {}, []
+    real_build = cache_lib.build_cache
+
+    def counting(*a, **k):
+        built.append(a[0].name)
+        return real_build(*a, **k)
+
     for cache in (True, False):
-        cfg = th.run_config("mind", **{"qa.cache": cache})
-        run_stage("qa", tiny, str(tmp_path / str(cache)), cfg, steps=4, quiet=True, init_from=mind_run)
-        params[cache] = _qa_params(tmp_path / str(cache), cfg)
+        cfg = th.run_config("mind", **{f"{stage}.cache": cache})
+        run = tmp_path / str(cache)
+        loop.build_cache = counting
+        try:
+            run_stage(stage, tiny, str(run), cfg, steps=4, quiet=True, init_from=mind_run)
+        finally:
+            loop.build_cache = real_build
+        params[cache] = load_stage_params([str(run)], stage, cfg, loop.camera_for(cfg.agent), st.trains)
+    assert built and set(built) == {stage}  # the cached run built its cache, the other did not
     a, b = jax.tree.leaves(params[True]), jax.tree.leaves(params[False])
     assert len(a) == len(b)
     for x, y in zip(a, b):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
-    # and they moved: four updates at the fixture's lr change every model leaf
-    init = loop.template_state(loop.STAGE_DEFS["qa"], loop.StageContext(loop.Agent(cfg.agent), cfg.qa, loop.camera_for(cfg.agent)),
-                               jax.random.fold_in(jax.random.key(0), 1)).params["qa"]
-    assert params_sha256(params[True]) != params_sha256(init)
+    # and they moved: four updates change the parameters
+    ctx = loop.StageContext(loop.Agent(cfg.agent), cfg.stage(stage), loop.camera_for(cfg.agent))
+    start = (load_stage_params([mind_run], st.init_from, cfg, ctx.camera, st.trains) if st.init_from
+             else loop.template_state(st, ctx, jax.random.fold_in(jax.random.key(0), 1)).params)
+    assert params_sha256(jax.device_get(params[True])) != params_sha256(jax.device_get(start))
 
 
 def test_early_stopping_keeps_the_best_val_parameters(tiny, mind_run, tmp_path, monkeypatch):
@@ -78,7 +96,7 @@ def test_fixture_answerer_looks_at_the_frames_on_val(tiny, mind_run):
     qa_params = _qa_params(mind_run, cfg)
     data = StageData(ds, 64, 0, split="val")
     batch = data.loader.batch(data.loader.indices)
-    inputs = jax.jit(lambda f, b: st.frozen_inputs(ctx, f, b))(frozen, batch)
+    inputs = jax.jit(lambda f, b: st.prepare(ctx, f, {"batch": b}, jax.random.key(0), {}))(frozen, batch)
     answer = jax.jit(lambda p, f, m: ctx.agent.qa.answer(p, f, m, batch.tokens, batch.token_mask))
     right = np.asarray(batch.answer)
     own = np.mean(np.argmax(answer(qa_params, inputs["feats"], inputs["mask"]), -1) == right)

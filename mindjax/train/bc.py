@@ -24,7 +24,8 @@ import jax.numpy as jnp
 
 from mindjax.models.navigator import STOP
 from mindjax.train.agent import expert_segments, imagery_states
-from mindjax.train.stage import Stage, cross_entropy, gather_steps, masked_mean, n_actions, render_poses
+from mindjax.train.cache import path_poses
+from mindjax.train.stage import Stage, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
 
 
 def init_extra(ctx):
@@ -59,20 +60,17 @@ def prepare(ctx, params, batch, key, extra):
     seg = jnp.minimum(extra["level"], n)
     slack = jnp.maximum(seg - W, 0)
     start = n - seg + jax.random.randint(key, n.shape, 0, slack + 1)
-    poses = gather_steps(b.poses, start, W)
     actions = gather_steps(b.actions, start, W)
     t = start[:, None] + jnp.arange(W)[None]
     mask = (t < n[:, None]) & b.valid[:, None]
     tm = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731  time-major
     if agent.config.variant == "blindfold":
-        feats = jnp.zeros(poses.shape[:2] + (agent.config.perception.feature_dim,), jnp.float32)
-        rgb = None
+        frames = {"feats": jnp.zeros(start.shape + (W, agent.config.perception.feature_dim), jnp.float32)}
     else:
-        rgb = render_poses(b.scene, poses, ctx.camera).rgb
-        feats = agent.features(params, rgb)
-    actions, mask, feats = tm(actions), tm(mask), tm(feats)
+        frames = frames_at(ctx, STAGE, params, batch, start, W)
+    actions, mask, feats = tm(actions), tm(mask), tm(frames["feats"])
     if agent.config.uses_mind:
-        minds = imagery_states(agent.imagery, params["imagery"], tm(agent.code(params, rgb)), actions)
+        minds = imagery_states(agent.imagery, params["imagery"], tm(frames["codes"]), actions)
     else:
         minds = jnp.zeros(actions.shape + (agent.config.imagery.hidden,), jnp.float32)
     planned, asked = expert_segments(actions, mask, agent.config.navigator.max_repeats)
@@ -97,6 +95,19 @@ def loss(ctx, params, data, extra, key):
                    "planner_accuracy": masked_mean((jnp.argmax(rep.planner_logits, -1) == a).astype(jnp.float32), planned)}
 
 
+def cache_poses(ctx, n):
+    return path_poses(n, ctx.path_length + 1)
+
+
+def frozen_frames(ctx, params, rgb):
+    """What the navigator reads of a frame: the perception features and, for MIND, the VAE code."""
+    agent = ctx.agent
+    out = {"feats": agent.features(params, rgb)}
+    if agent.config.uses_mind:
+        out["codes"] = agent.code(params, rgb)
+    return out
+
+
 def after_update(ctx, extra, metrics, step):
     new, mastered, forced = curriculum_update(extra, metrics["action_accuracy"], step, ctx.config, ctx.path_length)
     return new, {"curriculum_level": new["level"], "mastered": mastered.astype(jnp.float32),
@@ -105,4 +116,4 @@ def after_update(ctx, extra, metrics, step):
 
 STAGE = Stage(name="bc", trains=("navigator", "question"), needs=("perception", "vae", "imagery"), prepare=prepare,
               loss=loss, key_metric="action_accuracy", frames=lambda ctx: ctx.config.batch_size * ctx.config.window,
-              init_extra=init_extra, after_update=after_update)
+              init_extra=init_extra, after_update=after_update, cache_poses=cache_poses, frozen_frames=frozen_frames)

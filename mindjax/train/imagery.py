@@ -10,21 +10,29 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mindjax.train.stage import Stage, gather_steps, n_actions, render_poses
+from mindjax.train.cache import path_poses
+from mindjax.train.stage import Stage, frames_at, gather_steps, n_actions
 
 
 def prepare(ctx, params, batch, key, extra):
-    batch = batch["batch"]
+    b = batch["batch"]
     W, k = ctx.config.window, ctx.config.ahead
-    n = n_actions(batch)
+    n = n_actions(b)
     start = jax.random.randint(key, n.shape, 0, jnp.maximum(n - k, 0) + 1)
-    poses = gather_steps(batch.poses, start, W + k)  # (B, W + k, 3)
-    codes = ctx.agent.code(params, render_poses(batch.scene, poses, ctx.camera).rgb)  # (B, W + k, D)
-    actions = gather_steps(batch.actions, start, W)
+    codes = frames_at(ctx, STAGE, params, batch, start, W + k)["codes"]  # (B, W + k, D)
+    actions = gather_steps(b.actions, start, W)
     t = start[:, None] + jnp.arange(W)[None]
     mask = (t + k <= n[:, None]) & (t < n[:, None])
     tm = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731  time-major
     return {"ms": tm(codes[:, :W]), "actions": tm(actions), "targets": tm(codes[:, k:]), "mask": tm(mask)}
+
+
+def cache_poses(ctx, n):
+    return path_poses(n, ctx.path_length + 1)
+
+
+def frozen_frames(ctx, params, rgb):
+    return {"codes": ctx.agent.code(params, rgb)}
 
 
 def loss(ctx, params, data, extra, key):
@@ -33,4 +41,5 @@ def loss(ctx, params, data, extra, key):
 
 
 STAGE = Stage(name="imagery", trains=("imagery",), needs=("vae",), prepare=prepare, loss=loss, key_metric="nll",
-              frames=lambda ctx: ctx.config.batch_size * (ctx.config.window + ctx.config.ahead))
+              frames=lambda ctx: ctx.config.batch_size * (ctx.config.window + ctx.config.ahead),
+              cache_poses=cache_poses, frozen_frames=frozen_frames)

@@ -96,7 +96,7 @@ class StageData:
                  questions: int = 0):
         self.loader = Loader(ds, split, batch_size)
         self.split_name, self.dataset_path = split, os.path.abspath(ds.path)
-        self.cache = None  # {leaf: (n_pool, ...)} frozen inputs (mindjax.train.cache), handed out as batch["cache"]
+        self.cache = None  # a FrozenCache (mindjax.train.cache): its rows are handed out as batch["cache"]
         if questions:
             if questions > len(self.loader.indices):
                 raise ValueError(f"questions: the {split!r} split has {len(self.loader.indices)} questions, "
@@ -126,7 +126,7 @@ class StageData:
             idx = np.r_[idx, np.resize(order, b - len(idx))]
         out = {"batch": self.loader.batch(idx, valid)}
         if self.cache is not None:
-            out["cache"] = jax.tree.map(lambda a: jnp.asarray(a[idx]), self.cache)
+            out["cache"] = self.cache.gather(idx)
         if self.box_class is not None:
             out["box_class"] = jnp.asarray(self.box_class[self.house[idx]])
         return out
@@ -304,7 +304,7 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
                             questions=scfg.questions)
         validating = _validates(stage, scfg)
         val_batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val") if validating else None
-        if stage.frozen_inputs is not None and scfg.cache:
+        if stage.frozen_frames is not None and scfg.cache and stage.needed(config.agent.variant):
             for data in (batches, val_batches):
                 if data is not None:
                     data.cache = build_cache(stage, ctx, frozen, data, progress=not quiet)

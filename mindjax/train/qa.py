@@ -13,26 +13,30 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from mindjax.train.cache import last_poses
 from mindjax.train.stage import Stage, cross_entropy, masked_mean, n_actions, render_poses
 
 
-def frozen_inputs(ctx, params, batch):
-    """The frozen perception features of the expert's last frames: {"feats" (B, N, F), "mask" (B, N)}."""
-    agent = ctx.agent
-    N = agent.config.qa.num_frames
-    idx = n_actions(batch)[:, None] - N + jnp.arange(N)[None]  # (B, N) pose indices, oldest first
-    poses = jnp.take_along_axis(batch.poses, jnp.clip(idx, 0)[..., None], axis=1)
-    if agent.config.variant == "blindfold":
-        feats = jnp.zeros(idx.shape + (agent.config.perception.feature_dim,), jnp.float32)
-    else:
-        feats = agent.features(params, render_poses(batch.scene, poses, ctx.camera).rgb)
-    return {"feats": feats, "mask": idx >= 0}
+def cache_poses(ctx, n):
+    return last_poses(n, ctx.agent.config.qa.num_frames)
+
+
+def frozen_frames(ctx, params, rgb):
+    return {"feats": ctx.agent.features(params, rgb)}
 
 
 def prepare(ctx, params, batch, key, extra):
+    """The perception features of the expert's last frames, {"feats" (B, N, F), "mask" (B, N)}."""
     b = batch["batch"]
-    inputs = batch["cache"] if "cache" in batch else frozen_inputs(ctx, params, b)
-    return {**inputs, "tokens": b.tokens, "token_mask": b.token_mask, "answer": b.answer, "valid": b.valid}
+    N = ctx.agent.config.qa.num_frames
+    idx = n_actions(b)[:, None] - N + jnp.arange(N)[None]  # (B, N) pose indices, oldest first
+    if "cache" in batch:
+        feats = batch["cache"]["feats"]
+    else:
+        poses = jnp.take_along_axis(b.poses, jnp.clip(idx, 0)[..., None], axis=1)
+        feats = frozen_frames(ctx, params, render_poses(b.scene, poses, ctx.camera).rgb)["feats"]
+    return {"feats": feats, "mask": idx >= 0, "tokens": b.tokens, "token_mask": b.token_mask, "answer": b.answer,
+            "valid": b.valid}
 
 
 def loss(ctx, params, data, extra, key):
@@ -46,4 +50,4 @@ def loss(ctx, params, data, extra, key):
 
 STAGE = Stage(name="qa", trains=("qa",), needs=("perception",), prepare=prepare, loss=loss, key_metric="accuracy",
               frames=lambda ctx: ctx.config.batch_size * ctx.agent.config.qa.num_frames, validate="accuracy",
-              frozen_inputs=frozen_inputs)
+              cache_poses=cache_poses, frozen_frames=frozen_frames)

@@ -55,10 +55,11 @@ class Stage:
     # a metric of `loss` (called with key=None: deterministic) to maximise on the val split; the
     # loop then keeps the best parameters and stops early (StageConfig.val_every / patience)
     validate: Optional[str] = None
-    # (ctx, frozen params, Batch) -> pytree of (B, ...): what prepare reads through frozen models along
-    # the expert poses; computed once per split before training (mindjax.train.cache), then handed
-    # to prepare as batch["cache"]
-    frozen_inputs: Optional[Callable] = None
+    # what prepare reads through frozen models at fixed expert poses, computed once per split before
+    # training and handed to prepare as batch["cache"] (mindjax.train.cache): the pose indices of each
+    # question, (ctx, n_actions (Q,)) -> (Q, K) (-1: none), and the per-frame outputs, (ctx, params, rgb)
+    cache_poses: Optional[Callable] = None
+    frozen_frames: Optional[Callable] = None
 
     def needed(self, variant: str) -> tuple[str, ...]:
         """Frozen models this stage reads for an agent variant (pacman and blindfold have no MIND)."""
@@ -100,6 +101,16 @@ def make_update(stage: Stage, ctx: StageContext):
 def render_poses(scene, poses, camera: CameraConfig):
     """Frames at poses (B, K, 3) in houses scene (B, ...): a Frame with fields (B, K, ...)."""
     return jax.vmap(lambda s, p: jax.vmap(lambda q: render(s, q, camera))(p))(scene, poses)
+
+
+def frames_at(ctx, stage: "Stage", params, batch: dict, start, length: int):
+    """The stage's frozen per-frame outputs at the expert poses start .. start + length - 1 of each
+    question (B, length, ...): read from the batch's cached rows of the whole path when it has them
+    (`cache_poses` = every pose of the path), else rendered and encoded now."""
+    if "cache" in batch:
+        return jax.tree.map(lambda x: gather_steps(x, start, length), batch["cache"])
+    b = batch["batch"]
+    return stage.frozen_frames(ctx, params, render_poses(b.scene, gather_steps(b.poses, start, length), ctx.camera).rgb)
 
 
 def gather_steps(x, start, length: int):
