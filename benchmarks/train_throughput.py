@@ -56,14 +56,18 @@ call. Without --data the tiny preset is generated (seed 0) into ~/.cache/mindjax
 The JSON (also printed to stdout): {"environment", "settings", "dataset", "env_only": {B: ...},
 "a2c": {variant: {B: {"env_frames_per_s", "env_share", "network_share", "ratio_vs_env_only",
 "ratio_vs_env_step_py", "goal_met", "compile_s", "update_s", ...}}}, "bc": {variant: {B: ...}},
-"breakdown": {variant: {B: ...}}, "small": {"a2c", "bc", "breakdown"} (with --sizes ... small), "goal",
-"notes", "total_s"}.
+"breakdown": {variant: {B: ...}}, "small": {"a2c", "bc", "breakdown"} (with --sizes ... small),
+"cache": {size: {stage: {variant: {B: {"cached", "uncached", "speedup"}}}}}, "cache_speedup": {"bc", "qa",
+"imagery"}, "goal", "notes", "total_s"}.
+
+Cached vs uncached (bc, qa, imagery at --cache-batches): the same stage config with `<stage>.cache`
+on (its frozen inputs over the split built once, `mindjax.train.cache.build_cache`, timed as
+`cache_build_s`) and off (render + frozen encoders inside every update), repeats alternating.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import dataclasses
 import os
 import statistics
@@ -71,24 +75,24 @@ import sys
 import tempfile
 import time
 
-with contextlib.redirect_stdout(sys.stderr):  # mujoco.mjx prints warp import notices to stdout
-    import jax
-    import jax.numpy as jnp
-    import numpy as np
+import jax
+import jax.numpy as jnp
+import numpy as np
 
-    from mindjax.cli import enable_compilation_cache
-    from mindjax.data.config import preset
-    from mindjax.data.expert import SPAWN_LEVELS
-    from mindjax.data.storage import load_dataset
-    from mindjax.sim.camera import CameraConfig
-    from mindjax.sim.env import make_episode
-    from mindjax.sim.physics import FORWARD, TURN_LEFT, TURN_RIGHT
-    from mindjax.train import rl
-    from mindjax.train.agent import Agent
-    from mindjax.train.config import load_config
-    from mindjax.train.episodes import sample_levels, spawn_episodes
-    from mindjax.train.loop import STAGE_DEFS, StageData, template_state
-    from mindjax.train.stage import StageContext, make_update
+from mindjax.cli import enable_compilation_cache
+from mindjax.data.config import preset
+from mindjax.data.expert import SPAWN_LEVELS
+from mindjax.data.storage import load_dataset
+from mindjax.sim.camera import CameraConfig
+from mindjax.sim.env import make_episode
+from mindjax.sim.physics import FORWARD, TURN_LEFT, TURN_RIGHT
+from mindjax.train import rl
+from mindjax.train.agent import Agent
+from mindjax.train.config import load_config
+from mindjax.train.episodes import sample_levels, spawn_episodes
+from mindjax.train.cache import build_cache
+from mindjax.train.loop import STAGE_DEFS, StageData, template_state
+from mindjax.train.stage import StageContext, make_update
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import environment, median_seconds, write_json  # noqa: E402
@@ -148,8 +152,8 @@ def dataset(path: str | None):
 class Update:
     """One stage's jitted update for a variant, size and batch, as run_stage builds it."""
 
-    def __init__(self, stage_name, variant, size, batch, ds, max_actions, seed=0):
-        overrides = {f"{stage_name}.batch_size": batch, "a2c.max_actions": max_actions}
+    def __init__(self, stage_name, variant, size, batch, ds, max_actions, seed=0, cache=False):
+        overrides = {f"{stage_name}.batch_size": batch, "a2c.max_actions": max_actions, f"{stage_name}.cache": cache}
         self.cfg = cfg = load_config(variant, size=size, overrides=overrides, image_size=RESOLUTION)
         self.stage = stage = STAGE_DEFS[stage_name]
         self.agent = agent = Agent(cfg.agent)
@@ -164,6 +168,11 @@ class Update:
         self.frames = stage.frames(ctx)
         self.step = 0
         self.metrics = []
+        self.cache_build_s = None
+        if cache:  # the frozen inputs of the whole split, computed once (as run_stage does)
+            t0 = time.perf_counter()
+            self.data.cache = build_cache(stage, ctx, self.frozen, self.data)
+            self.cache_build_s = time.perf_counter() - t0
 
     def params(self):
         return {**self.frozen, **self.state.params}
@@ -346,6 +355,32 @@ def bench_bc(variant, size, batch, ds, args):
     }
 
 
+def bench_cache(stage_name, variant, size, batch, ds, args):
+    """The same update with the frozen-input cache and without, side by side: the repeats alternate
+    (one of each, then again), so both see the same machine load. updates/s, frames/s, compile s,
+    the cache's build time and size; `speedup` = cached updates/s / uncached updates/s."""
+    cached = Update(stage_name, variant, size, batch, ds, args.max_actions, cache=True)
+    plain = Update(stage_name, variant, size, batch, ds, args.max_actions, cache=False)
+    compile_s = {"cached": cached.first_call(), "uncached": plain.first_call()}
+    times = {"cached": [], "uncached": []}
+    for _ in range(args.repeats):
+        for name, u in (("cached", cached), ("uncached", plain)):
+            batches = [u.next_batch(i)[0] for i in range(args.steps)]
+            t0 = time.perf_counter()
+            u.run(batches)
+            times[name].append((time.perf_counter() - t0) / args.steps)
+    out = {}
+    for name, u in (("cached", cached), ("uncached", plain)):
+        upd = statistics.median(times[name])
+        out[name] = {"updates_per_s": 1.0 / upd, "frames_per_s": u.frames / upd, "update_s": upd,
+                     "compile_s": compile_s[name], "repeat_s": times[name]}
+    out["cached"]["cache_build_s"] = cached.cache_build_s
+    out["cached"]["cache_mb"] = cached.data.cache.nbytes / 2**20
+    out["speedup"] = out["cached"]["updates_per_s"] / out["uncached"]["updates_per_s"]
+    out["window"] = getattr(cached.ctx.config, "window", None)
+    return out
+
+
 def per_step_parts(u: Update, env_only: EnvOnly, repeats):
     """ms per call of each part of one rollout step, at the update's batch, each jitted alone
     (unfused, one dispatch per call: estimates, not a partition of the rollout). Repeats
@@ -456,7 +491,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--json", default=None, help="write the JSON here (it is printed to stdout as well)")
     p.add_argument("--data", default=None, help="dataset folder (default: the tiny preset, generated once and cached)")
-    p.add_argument("--batches", nargs="+", default=["16", "64"], help="a2c batch sizes (default 16 64)")
+    p.add_argument("--batches", nargs="*", default=["16", "64"], help="a2c batch sizes (default 16 64; none to skip a2c)")
     p.add_argument("--bc-batches", nargs="+", default=None, help="bc batch sizes (default: --batches)")
     p.add_argument("--breakdown-batches", nargs="*", default=["16"],
                    help="batches of the rollout / per-part breakdown (default 16; none to skip)")
@@ -467,6 +502,9 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=1, help="updates per timed repeat (default 1)")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats, median reported (default 3)")
     p.add_argument("--no-bc", action="store_true", help="skip the bc stage")
+    p.add_argument("--cache-batches", nargs="+", default=["16", "64"],
+                   help="batches of the cached vs uncached bc / qa / imagery updates (default 16 64)")
+    p.add_argument("--no-cache", action="store_true", help="skip the cached vs uncached comparison")
     args = p.parse_args(argv)
     if args.steps <= 0 or args.repeats <= 0 or args.max_actions <= 0:
         raise SystemExit("--steps, --repeats and --max-actions must be positive")
@@ -487,7 +525,7 @@ def main(argv=None):
         },
         "dataset": {"path": data_path, "preset": ds.config.preset, "generated_now": generated,
                     "train_questions": len(ds["train"]), "max_actions": int(ds.config.max_actions)},
-        "env_only": {}, "a2c": {}, "bc": {}, "breakdown": {},
+        "env_only": {}, "a2c": {}, "bc": {}, "breakdown": {}, "cache": {},
     }
     env_only = {}
     for size in args.sizes:
@@ -517,6 +555,25 @@ def main(argv=None):
                 log(f"bc {size} {variant} B={b}: {r['env_frames_per_s']:.0f} frames/s ({r['update_s']:.2f} s/update), "
                     f"compile {r['compile_s']:.1f} s [{time.perf_counter() - t0:.0f} s]")
 
+    cache_batches = [] if args.no_cache else parse_ints(args.cache_batches, "--cache-batches")
+    for size in args.sizes:
+        out = result["cache"].setdefault(size, {})
+        for stage_name in ("bc", "qa", "imagery"):
+            for variant in args.variants:
+                if stage_name != "bc" and variant != args.variants[0]:
+                    continue  # qa and imagery read no navigator: one variant is enough
+                for b in cache_batches:
+                    t0 = time.perf_counter()
+                    r = out.setdefault(stage_name, {}).setdefault(variant, {})[str(b)] = bench_cache(
+                        stage_name, variant, size, b, ds, args)
+                    log(f"{stage_name} {size} {variant} B={b}: cached {r['cached']['updates_per_s']:.1f} upd/s, "
+                        f"uncached {r['uncached']['updates_per_s']:.1f} upd/s, speedup {r['speedup']:.1f}x "
+                        f"(cache built in {r['cached']['cache_build_s']:.1f} s, {r['cached']['cache_mb']:.0f} MB) "
+                        f"[{time.perf_counter() - t0:.0f} s]")
+    if cache_batches:
+        size, b = args.sizes[0], str(cache_batches[0])
+        result["cache_speedup"] = {st: result["cache"][size][st][args.variants[0]][b]["speedup"]
+                                   for st in ("bc", "qa", "imagery")}
     for b, e in env_only.items():
         result["env_only"][str(b)] = e.summary()
     goal = {}
@@ -543,6 +600,9 @@ def main(argv=None):
         "compile_s = the first call's wall time (trace + compile + one run); with the persistent compilation cache "
         "a rerun reads the executable from it",
         "the machine may be shared: compare numbers of one run only (baselines are in the same process)",
+        "cache.<size>.<stage>.<variant>.<B>: the same update with the frozen inputs computed once "
+        "(mindjax.train.cache) and rendered + encoded every update, repeats alternating; cache_speedup = "
+        "cached / uncached updates/s for the first variant at the first --cache-batches batch, first size",
     ]
     result["total_s"] = time.perf_counter() - t_start
     write_json(args.json, result)

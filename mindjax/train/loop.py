@@ -141,7 +141,7 @@ def _validates(stage: Stage, scfg) -> bool:
 def _val_extra(params) -> dict:
     """The early-stopping record of a validated stage, carried (and checkpointed) in state.extra."""
     return {"best": jnp.float32(-1.0), "best_step": jnp.int32(0), "stale": jnp.int32(0), "stopped": jnp.bool_(False),
-            "params": params}
+            "params": jax.tree.map(jnp.copy, params)}  # its own buffers: the state is donated to the update
 
 
 def template_state(stage: Stage, ctx: StageContext, key) -> TrainState:
