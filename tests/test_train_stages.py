@@ -339,3 +339,22 @@ def test_a2c_without_progressive_reward(tiny, mind_run, tmp_path):
     assert any(r["d_delta"] != 0.0 for r in recs)  # the agent moved: r_p would not have been 0
     for r in recs:
         assert r["return"] == pytest.approx(r["r_m"] + r["r_f"], abs=1e-6)
+
+
+@pytest.mark.parametrize("stage", STAGES)
+def test_each_update_compiles_once(tiny, mind_run, tmp_path, stage):
+    """A few updates of each stage through run_stage (qa validating after every update, so the
+    early-stopping record it writes into the state comes back into the next update): the jitted
+    update was traced and compiled once, and never again in steady state."""
+    from mindjax.train import loop
+
+    extra = {"qa.val_every": 1} if stage == "qa" else {}
+    cfg = th.run_config("mind", **extra)
+    steps = 4
+    run_stage(stage, tiny, str(tmp_path / "run"), cfg, steps=steps, quiet=True, init_from=mind_run)
+    # the very jitted update run_stage used (one per stage, context and devices in a process)
+    scfg = dataclasses.replace(cfg.stage(stage), steps=steps)
+    ds = load_dataset(tiny)
+    ctx = StageContext(Agent(cfg.agent), scfg, camera_for(cfg.agent), path_length=int(ds.config.max_actions))
+    update = loop._jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat))
+    assert update._cache_size() == 1, f"{stage}: the update was compiled {update._cache_size()} times"

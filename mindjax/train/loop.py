@@ -383,6 +383,8 @@ def _validation_check(stage: Stage, ctx: StageContext, scfg, state: TrainState, 
     new = {"best": jnp.float32(score if better else rec["best"]), "best_step": jnp.int32(done if better else rec["best_step"]),
            "stale": jnp.int32(stale), "stopped": jnp.bool_(stop),
            "params": jax.tree.map(jnp.copy, state.params) if better else rec["params"]}
+    # on the devices and in the layout of the record it replaces: the next update must not recompile
+    new = jax.tree.map(lambda x, old: jax.device_put(jnp.asarray(x, old.dtype), old.sharding), new, rec)
     state = state.replace(extra={**state.extra, "val": new})
     return state, {f"val_{stage.validate}": score, "val_best": float(new["best"]), "val_stopped": float(stop)}
 
