@@ -33,6 +33,10 @@ def run_overrides(**extra):
     # against master_accuracy 1.0 (the first updates are far from perfect)
     ov["bc.master_accuracy"] = 1.0
     ov["bc.check_every"] = RUN_STEPS["bc"]
+    # 20 updates of bc and imagery read far fewer frames than every path of the split: render them
+    # (tests/test_train_qa.py checks the cached bc and imagery updates against these)
+    ov["bc.cache"] = False
+    ov["imagery.cache"] = False
     ov.update(extra)
     return ov
 

@@ -51,7 +51,9 @@ BUDGETS = {
                     {"perception": 2, "vae": 2, "imagery": 2, "qa": 2, "bc": 2, "a2c": 2, "reinforce": 2},
                     {**_SHARED, "bc.window": 8, "a2c.max_actions": 8, "reinforce.max_actions": 8,
                      **{f"{s}.batch_size": 4 for s in ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")},
-                     "imagery.window": 8},
+                     "imagery.window": 8,
+                     # two updates read far fewer frames than the split's paths hold: render them instead
+                     "bc.cache": False, "imagery.cache": False},
                     eval_max_actions=10, eval_limit=4, eval_batch=4, fewshot_sizes=(8, 16)),
     # the default: a few hours on a 2-core CPU
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
