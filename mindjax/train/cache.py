@@ -22,14 +22,12 @@ by later stages of the process only under the same key.
 from __future__ import annotations
 
 import functools
-import hashlib
-import os
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mindjax.data.storage import MANIFEST, SCENE_FIELDS
+from mindjax.data.storage import SCENE_FIELDS
 from mindjax.scenes.arrays import SceneArrays
 from mindjax.sim.camera import render
 from mindjax.train.checkpoint import params_sha256
@@ -63,11 +61,6 @@ class FrozenCache:
         return int(sum(a.nbytes for a in jax.tree.leaves(self.rows)))
 
 
-def _manifest_sha(path: str) -> str:
-    with open(os.path.join(path, MANIFEST), "rb") as f:
-        return hashlib.sha256(f.read()).hexdigest()
-
-
 _BUILT: dict = {}  # key -> FrozenCache, the latest one only (a cache can be hundreds of MB)
 
 
@@ -75,7 +68,7 @@ def build_cache(stage, ctx, frozen: dict, data, progress: bool = False) -> Froze
     """The FrozenCache of `stage` over `data`'s split (a StageData): every pose its selected
     questions need, rendered once and passed through `stage.frozen_frames` with `frozen`."""
     split = data.loader.split
-    key = (stage, ctx, data.split_name, _manifest_sha(data.dataset_path), params_sha256(jax.device_get(frozen)))
+    key = (stage, ctx, data.split_name, data.dataset_fingerprint, params_sha256(jax.device_get(frozen)))
     if key in _BUILT:
         return _BUILT[key]
     q = split.questions

@@ -95,7 +95,7 @@ class StageData:
     def __init__(self, ds: Dataset, batch_size: int, seed: int, box_class: bool = False, split: str = "train",
                  questions: int = 0):
         self.loader = Loader(ds, split, batch_size)
-        self.split_name, self.dataset_path = split, os.path.abspath(ds.path)
+        self.split_name, self.dataset_fingerprint = split, dataset_fingerprint(ds)
         self.cache = None  # a FrozenCache (mindjax.train.cache): its rows are handed out as batch["cache"]
         if questions:
             if questions > len(self.loader.indices):
