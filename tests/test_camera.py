@@ -279,6 +279,26 @@ def test_agrees_with_mujoco_non_square_and_fov(cfg):
 
 
 # ---------------------------------------------------------------------------
+# Boxes per round (CameraConfig.candidates): speed only
+# ---------------------------------------------------------------------------
+
+
+def test_one_candidate_per_round_still_agrees_with_mujoco():
+    """Each round tests K boxes of every column, and rounds go on until no box left could be hit first,
+    so K changes only the speed: with K = 1 nearly every column needs several rounds, and the frames
+    still agree with MuJoCo. (Rays that pass the walls, from outside or above the house, take in the
+    boxes behind them: the tests of those poses cover that.)"""
+    rng = np.random.default_rng(1)
+    seeds = [3, 17, 42, 5]
+    poses = np.concatenate([_free_poses(_house(s), rng, 2) for s in seeds])
+    seeds_b = [s for s in seeds for _ in range(2)]
+    frames, origins, dirs = _render_batch(CameraConfig(width=48, height=32, candidates=1), seeds_b, poses)
+    report = _compare(seeds_b, frames, origins, dirs)
+    _assert_agrees(report)
+    assert report["hits"] == report["pixels"] and report["max_err"] < 1e-3
+
+
+# ---------------------------------------------------------------------------
 # camera_rays: the pinhole model
 # ---------------------------------------------------------------------------
 
