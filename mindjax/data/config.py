@@ -6,7 +6,7 @@ import dataclasses
 
 from mindjax.scenes.config import HouseConfig
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the agent's contact skin grew to 6 cm, so the navigation grid's free space shrank
 SPLITS = ("train", "val", "test")
 
 
