@@ -169,7 +169,7 @@ def cmd_train(args) -> int:
     initialize_distributed()
     cfg = _train_config(args)
     entry = run_stage(args.stage, args.data, args.run, cfg, seed=args.seed, steps=args.steps, quiet=args.quiet,
-                      init_from=args.init_from)
+                      init_from=args.init_from, cache_dir=args.cache_dir)
     print(json.dumps({"stage": args.stage, "run": os.path.abspath(args.run), **{k: entry[k] for k in (
         "final_step", "final_losses", "wall_time_s", "params_sha256")}}, sort_keys=True))
     return 0
@@ -252,6 +252,9 @@ def main(argv=None) -> int:
     tr.add_argument("--size", default=None, choices=["paper", "small"], help="model sizes (default: the run's, else paper)")
     tr.add_argument("--from", dest="init_from", default=None, help="run folder to take finished earlier stages from")
     tr.add_argument("--quiet", action="store_true", help="no progress bar (metrics still go to metrics.jsonl)")
+    tr.add_argument("--cache-dir", default=None,
+                    help="keep the frozen-input cache (bc, qa, imagery) in files here; a later stage with the same "
+                         "dataset, models and frozen checkpoint reads it (checked) instead of computing it again")
     tr.set_defaults(func=cmd_train)
     ev = sub.add_parser("eval", help="EQA metrics of a trained run at T-10/30/50")
     ev.add_argument("--run", required=True)

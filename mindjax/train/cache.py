@@ -17,11 +17,24 @@ of the same numbers either way (a test checks that the trained parameters agree 
 tolerance); `StageConfig.cache=False` turns it off. The cache lives in memory, keyed by the stage,
 its context, the split, the dataset's manifest hash and the frozen parameters' hash, and is reused
 by later stages of the process only under the same key.
+
+On disk (`mindjax train --cache-dir DIR`, `run_stage(cache_dir=...)`), a cache is one `.npz` file in
+DIR named by the stage, the split and a hash of its key. The file carries its key in full and a
+sha256 of its contents; it is read only when both match what the stage would build. A file that
+cannot be read, whose contents do not match their sha256, or whose key is another's (a foreign file
+under this name) is refused with a message naming the file and the reason, moved aside to
+`NAME.rejected` (never deleted), and the cache is built again and written anew. Nothing in the
+file is trusted without the check: a match means the same stage, models, camera, dataset, split,
+questions and frozen parameters, so the same numbers.
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import json
+import os
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -33,6 +46,7 @@ from mindjax.sim.camera import render
 from mindjax.train.checkpoint import params_sha256
 
 CHUNK = 256  # poses per call of the jitted render + frozen_frames
+FORMAT = 1  # version of the on-disk layout (bumped when it, or what a row holds, changes)
 
 
 @functools.lru_cache(maxsize=16)
@@ -64,13 +78,107 @@ class FrozenCache:
 _BUILT: dict = {}  # key -> FrozenCache, the latest one only (a cache can be hundreds of MB)
 
 
-def build_cache(stage, ctx, frozen: dict, data, progress: bool = False) -> FrozenCache:
+class CacheFileError(ValueError):
+    """A cache file that is refused: unreadable, damaged, or another key's."""
+
+
+def disk_key(stage, ctx, data, frozen_sha: str) -> dict:
+    """Everything a cache's numbers depend on, as JSON: the key its file must carry."""
+    from mindjax.train.checkpoint import config_to_dict
+
+    idx = np.ascontiguousarray(np.asarray(data.loader.indices, np.int64))
+    return {"format": FORMAT, "stage": stage.name, "agent": config_to_dict(ctx.agent.config),
+            "camera": config_to_dict(ctx.camera), "path_length": int(ctx.path_length),
+            "split": data.split_name, "dataset_fingerprint": data.dataset_fingerprint,
+            "questions_sha256": hashlib.sha256(idx.tobytes()).hexdigest(), "frozen_params_sha256": frozen_sha}
+
+
+def cache_path(directory: str, key: dict) -> str:
+    h = hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:16]
+    return os.path.join(directory, f"{key['stage']}-{key['split']}-{h}.npz")
+
+
+def _contents_sha(rows: dict, table: np.ndarray) -> str:
+    h = hashlib.sha256()
+    for name, a in [("table", table)] + sorted(rows.items()):
+        a = np.ascontiguousarray(a)
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def save_cache_file(path: str, cache: FrozenCache, key: dict) -> None:
+    """Write `cache` with its key and contents' sha256 to `path`, atomically."""
+    header = {"key": key, "rows": sorted(cache.rows), "sha256": _contents_sha(cache.rows, cache.table)}
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp-{os.getpid()}"
+    with open(tmp, "wb") as f:
+        np.savez(f, header=np.array(json.dumps(header, sort_keys=True)), table=cache.table,
+                 **{f"row_{k}": v for k, v in cache.rows.items()})
+    os.replace(tmp, path)
+
+
+def load_cache_file(path: str, key: dict) -> FrozenCache:
+    """The FrozenCache in `path`, after checking its key is `key` and its contents their sha256;
+    CacheFileError (naming the file and what is wrong) otherwise."""
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            header = json.loads(str(z["header"][()]))
+            table = z["table"]
+            rows = {k: z[f"row_{k}"] for k in header["rows"]}
+    except Exception as e:  # a truncated or overwritten file fails in zipfile, numpy or json
+        raise CacheFileError(f"frozen-input cache {path!r} cannot be read ({type(e).__name__}: {e})") from None
+    if header.get("key") != key:
+        theirs = header.get("key") if isinstance(header.get("key"), dict) else {}
+        diff = sorted(k for k in set(key) | set(theirs) if key.get(k) != theirs.get(k))
+        raise CacheFileError(f"frozen-input cache {path!r} was built for another key (differs in: {', '.join(diff)})")
+    if _contents_sha(rows, table) != header.get("sha256"):
+        raise CacheFileError(f"frozen-input cache {path!r} is damaged: its contents do not match their sha256")
+    return FrozenCache(rows, table, None)
+
+
+def _set_aside(path: str) -> str:
+    dest, n = f"{path}.rejected", 1
+    while os.path.exists(dest):
+        dest, n = f"{path}.rejected-{n}", n + 1
+    os.replace(path, dest)
+    return dest
+
+
+def build_cache(stage, ctx, frozen: dict, data, progress: bool = False, directory: str | None = None) -> FrozenCache:
     """The FrozenCache of `stage` over `data`'s split (a StageData): every pose its selected
-    questions need, rendered once and passed through `stage.frozen_frames` with `frozen`."""
-    split = data.loader.split
-    key = (stage, ctx, data.split_name, data.dataset_fingerprint, params_sha256(jax.device_get(frozen)))
+    questions need, rendered once and passed through `stage.frozen_frames` with `frozen`. With
+    `directory`, read from (after checking) and written to a file there (see the module docstring)."""
+    frozen_sha = params_sha256(jax.device_get(frozen))
+    key = (stage, ctx, data.split_name, data.dataset_fingerprint, frozen_sha)
     if key in _BUILT:
         return _BUILT[key]
+    path = None
+    if directory is not None:
+        dkey = disk_key(stage, ctx, data, frozen_sha)
+        path = cache_path(directory, dkey)
+        if os.path.exists(path):
+            try:
+                cache = load_cache_file(path, dkey)
+                cache.key = key
+                _remember(cache)
+                return cache
+            except CacheFileError as e:
+                print(f"warning: {e}; refused, moved to {_set_aside(path)!r}, building it again", file=sys.stderr)
+    cache = _build(stage, ctx, frozen, data, key, progress)
+    if path is not None:
+        save_cache_file(path, cache, dkey)
+    _remember(cache)
+    return cache
+
+
+def _remember(cache: FrozenCache) -> None:
+    _BUILT.clear()
+    _BUILT[cache.key] = cache
+
+
+def _build(stage, ctx, frozen, data, key, progress) -> FrozenCache:
+    split = data.loader.split
     q = split.questions
     n_pool = len(q["house"])
     poses_idx = np.asarray(stage.cache_poses(ctx, q["n_actions"].astype(np.int64)), np.int64)  # (n_pool, K)
@@ -104,10 +212,7 @@ def build_cache(stage, ctx, frozen: dict, data, progress: bool = False) -> Froze
         bar.close()
     if rows is None:  # nothing to read (every question masked out)
         rows = {}
-    cache = FrozenCache(rows, table, key)
-    _BUILT.clear()
-    _BUILT[key] = cache
-    return cache
+    return FrozenCache(rows, table, key)
 
 
 def last_poses(n: np.ndarray, k: int) -> np.ndarray:

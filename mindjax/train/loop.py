@@ -259,9 +259,10 @@ def _progress(total, initial, desc, quiet):
 
 def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfig, seed: int = 0,
               steps: Optional[int] = None, quiet: bool = False, init_from: Optional[str] = None,
-              devices=None) -> dict:
+              devices=None, cache_dir: Optional[str] = None) -> dict:
     """Train one stage to `steps` updates (default: the stage config's), resuming the run's
-    checkpoint of that stage when there is one. Returns the stage's summary entry."""
+    checkpoint of that stage when there is one. Returns the stage's summary entry. `cache_dir`:
+    keep the stage's frozen-input cache in files there (mindjax.train.cache), not only in memory."""
     if stage_name not in STAGE_DEFS:
         raise ValueError(f"unknown stage {stage_name!r}; stages: {list(STAGES)}")
     stage = STAGE_DEFS[stage_name]
@@ -307,7 +308,7 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         if stage.frozen_frames is not None and scfg.cache and stage.needed(config.agent.variant):
             for data in (batches, val_batches):
                 if data is not None:
-                    data.cache = build_cache(stage, ctx, frozen, data, progress=not quiet)
+                    data.cache = build_cache(stage, ctx, frozen, data, progress=not quiet, directory=cache_dir)
         stopped = validating and bool(jax.device_get(state.extra["val"]["stopped"]))
         bar = _progress(scfg.steps, step0, f"{stage_name}", quiet)
         frames_per_update = stage.frames(ctx)
