@@ -58,11 +58,30 @@ The JSON (also printed to stdout): {"environment", "settings", "dataset", "env_o
 "ratio_vs_env_step_py", "goal_met", "compile_s", "update_s", ...}}}, "bc": {variant: {B: ...}},
 "breakdown": {variant: {B: ...}}, "small": {"a2c", "bc", "breakdown"} (with --sizes ... small),
 "cache": {size: {stage: {variant: {B: {"cached", "uncached", "speedup"}}}}}, "cache_speedup": {"bc", "qa",
-"imagery"}, "goal", "notes", "total_s"}.
+"imagery"}, "stages": {size: {stage: {variant: {B: {path: {"updates_per_s", "frames_per_s", "compile_s",
+"share", "parts_s", ...}}}}}}, "stages_markdown", "goal", "notes", "total_s"}.
 
 Cached vs uncached (bc, qa, imagery at --cache-batches): the same stage config with `<stage>.cache`
 on (its frozen inputs over the split built once, `mindjax.train.cache.build_cache`, timed as
 `cache_build_s`) and off (render + frozen encoders inside every update), repeats alternating.
+
+The per-stage page (every stage at --stage-batches, default 16 and 64; `stages` in the JSON,
+`stages_markdown` a Markdown table of it, also written to --markdown FILE): for each stage, variant
+(perception, vae, imagery and qa hold no navigator, so they run for the last --variants entry
+only; vae and imagery for mind only), batch, and, where the stage has frozen inputs, the cached
+and the uncached path: updates/s, frames/s (`Stage.frames`: frames the update reads, rendered or
+from the cache), compile_s (first call), and `share` of the update's median time, from its parts
+jitted alone and timed in one interleaved loop with it (`bench_stage_parts`):
+  - render: the frames the update renders, rendered alone (0 on the cached path); for a2c and
+    reinforce the env-only rollout of the same batch (physics + camera + reward);
+  - frozen_models: `stage.prepare` minus render: the frozen encoders on the rendered frames (or
+    the gathers from the cache); for a2c and reinforce the networks acting in the rollout
+    (perception, navigator, for MIND the VAE encoder, imagery step and planned reward, the QA
+    answer), forward only;
+  - trained_models: the loss's value and gradient with respect to the trained models;
+  - optimiser: global-norm clip + Adam + apply_updates;
+  - other: the update minus prepare, gradient and optimiser: what fusing them in one program
+    saves (negative) or costs, and after_update.
 """
 
 from __future__ import annotations
@@ -78,6 +97,7 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from mindjax.cli import enable_compilation_cache
 from mindjax.data.config import preset
@@ -92,7 +112,7 @@ from mindjax.train.config import load_config
 from mindjax.train.episodes import sample_levels, spawn_episodes
 from mindjax.train.cache import build_cache
 from mindjax.train.loop import STAGE_DEFS, StageData, template_state
-from mindjax.train.stage import StageContext, make_update
+from mindjax.train.stage import StageContext, make_optimizer, make_update, render_poses
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import environment, median_seconds, write_json  # noqa: E402
@@ -129,15 +149,17 @@ def dataset(path: str | None):
         return load_dataset(path), path, False
     try:
         return load_dataset(CACHED_DATA), CACHED_DATA, False
-    except Exception:
-        pass
+    except Exception as e:
+        stale = os.path.exists(CACHED_DATA)
+        if stale:  # this benchmark's own copy, of an older format or damaged: made again
+            log(f"note: {CACHED_DATA} cannot be used ({e}); generating it again")
     from mindjax.data.generate import generate
 
     t0 = time.perf_counter()
     log(f"no --data: generating the tiny preset into {CACHED_DATA} (one to two minutes)")
     try:
         os.makedirs(os.path.dirname(CACHED_DATA), exist_ok=True)
-        generate(CACHED_DATA, preset("tiny"), seed=0, workers=2, progress=False)
+        generate(CACHED_DATA, preset("tiny"), seed=0, workers=2, progress=False, overwrite=stale)
         out = CACHED_DATA
     except (FileExistsError, OSError) as e:
         out = tempfile.mkdtemp(prefix="mindjax-bench-tiny-")
@@ -153,7 +175,10 @@ class Update:
     """One stage's jitted update for a variant, size and batch, as run_stage builds it."""
 
     def __init__(self, stage_name, variant, size, batch, ds, max_actions, seed=0, cache=False):
-        overrides = {f"{stage_name}.batch_size": batch, "a2c.max_actions": max_actions, f"{stage_name}.cache": cache}
+        overrides = {f"{stage_name}.batch_size": batch, "a2c.max_actions": max_actions,
+                     "reinforce.max_actions": max_actions}
+        if STAGE_DEFS[stage_name].frozen_frames is not None:
+            overrides[f"{stage_name}.cache"] = cache
         self.cfg = cfg = load_config(variant, size=size, overrides=overrides, image_size=RESOLUTION)
         self.stage = stage = STAGE_DEFS[stage_name]
         self.agent = agent = Agent(cfg.agent)
@@ -487,6 +512,109 @@ def bench_breakdown(u: Update, env_only: EnvOnly, args):
     return out
 
 
+RL_STAGES = ("a2c", "reinforce")
+
+
+def bench_stage_parts(stage_name, variant, size, batch, ds, args, cache, env_only=None):
+    """One stage's update and its parts at one batch, the parts jitted alone and timed in one
+    interleaved loop with the update: rendering (for a2c / reinforce the env-only rollout: physics +
+    camera + reward), `stage.prepare` (rendering + the frozen models; for RL the rollout with the
+    networks acting), the loss's value and gradient with respect to the trained models, and the
+    optimiser (clip + Adam + apply). Shares of the update: render, frozen models (prepare -
+    render; for RL the acting networks), trained models (loss + gradient), optimiser, and what is
+    left (update - prepare - gradient - optimiser: fusion across the parts, after_update)."""
+    u = Update(stage_name, variant, size, batch, ds, args.max_actions, cache=cache)
+    compile_s = u.first_call()
+    ctx, stage = u.ctx, u.stage
+    key = jax.random.key(5)
+    b, _ = u.next_batch()
+    frozen = u.frozen
+    prep = jax.jit(lambda params, batch, key, extra: stage.prepare(ctx, params, batch, key, extra))
+    params = u.params()
+    data = block(prep(params, b, key, u.state.extra))
+
+    def value_grad(trained, data, extra, key):
+        return jax.value_and_grad(lambda t: stage.loss(ctx, {**frozen, **t}, data, extra, key), has_aux=True)(trained)
+
+    grad = jax.jit(value_grad)
+    optimizer = make_optimizer(ctx.config)
+
+    def opt_step(grads, opt_state, trained):
+        updates, opt_state = optimizer.update(grads, opt_state, trained)
+        return optax.apply_updates(trained, updates), opt_state
+
+    opt = jax.jit(opt_step)
+    grads = block(grad(u.state.params, data, u.state.extra, key)[1])
+    if stage_name in RL_STAGES:
+        render = env_only.run_scan
+        rendered = env_only.B * env_only.T
+    elif "cache" in b:
+        render, rendered = None, 0
+    else:  # the frames the update renders: frames-per-update poses of the batch's questions
+        k = u.frames // batch
+        bb = b["batch"]
+        poses = bb.poses[:, :k] if bb.poses.shape[1] >= k else jnp.resize(bb.poses, (batch, k, 3))
+        rend = jax.jit(lambda scene, poses: render_poses(scene, poses, ctx.camera).rgb)
+        block(rend(bb.scene, poses))
+        render, rendered = (lambda: block(rend(bb.scene, poses))), batch * k
+    runs = {
+        "prepare": lambda: block(prep(u.params(), b, key, u.state.extra)),
+        "grad": lambda: block(grad(u.state.params, data, u.state.extra, key)),
+        "optimiser": lambda: block(opt(grads, u.state.opt_state, u.state.params)),
+    }
+    if render is not None:
+        runs["render"] = render
+    for fn in runs.values():
+        fn()
+    times = {k: [] for k in (*runs, "update")}
+    for _ in range(args.repeats):  # interleaved: the same machine load for all
+        for name, fn in runs.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+        bt = u.next_batch()[0]
+        t0 = time.perf_counter()
+        u.run([bt])
+        times["update"].append(time.perf_counter() - t0)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    upd = med["update"]
+    render_s = med.get("render", 0.0)
+    parts = {"render_s": render_s, "frozen_models_s": med["prepare"] - render_s, "trained_models_s": med["grad"],
+             "optimiser_s": med["optimiser"]}
+    parts["other_s"] = upd - med["prepare"] - med["grad"] - med["optimiser"]
+    return {
+        "updates_per_s": 1.0 / upd,
+        "frames_per_s": u.frames / upd,
+        "update_s": upd,
+        "compile_s": compile_s,
+        "frames_per_update": u.frames,
+        "frames_rendered_per_update": rendered,
+        "parts_s": parts,
+        "share": {k[:-2]: v / upd for k, v in parts.items()},
+        "prepare_s": med["prepare"],
+        "repeat_s": times,
+        **({"cache_build_s": u.cache_build_s, "cache_mb": u.data.cache.nbytes / 2**20} if u.cache_build_s else {}),
+    }
+
+
+def stage_table(stages: dict) -> str:
+    """The per-stage page as Markdown: one row per (size, stage, variant, batch, path)."""
+    head = ("| size | stage | variant | batch | path | updates/s | frames/s | compile s | render | frozen | trained "
+            "| optimiser | other |")
+    rows = [head, "|---" * 13 + "|"]
+    for size, per_stage in stages.items():
+        for stage_name, per_variant in per_stage.items():
+            for variant, per_b in per_variant.items():
+                for b, paths in per_b.items():
+                    for path, r in paths.items():
+                        sh = r["share"]
+                        rows.append(f"| {size} | {stage_name} | {variant} | {b} | {path} | {r['updates_per_s']:.2f} "
+                                    f"| {r['frames_per_s']:.0f} | {r['compile_s']:.1f} | {sh['render']:.2f} "
+                                    f"| {sh['frozen_models']:.2f} | {sh['trained_models']:.2f} "
+                                    f"| {sh['optimiser']:.2f} | {sh['other']:.2f} |")
+    return "\n".join(rows)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--json", default=None, help="write the JSON here (it is printed to stdout as well)")
@@ -505,6 +633,12 @@ def main(argv=None):
     p.add_argument("--cache-batches", nargs="+", default=["16", "64"],
                    help="batches of the cached vs uncached bc / qa / imagery updates (default 16 64)")
     p.add_argument("--no-cache", action="store_true", help="skip the cached vs uncached comparison")
+    p.add_argument("--stage-batches", nargs="*", default=["16", "64"],
+                   help="batches of the per-stage page: every stage's update and the shares of its parts "
+                        "(default 16 64; none to skip)")
+    p.add_argument("--stages", nargs="+", default=list(STAGE_DEFS), choices=list(STAGE_DEFS),
+                   help="stages of the per-stage page (default: all)")
+    p.add_argument("--markdown", default=None, help="write the per-stage page as a Markdown table here")
     args = p.parse_args(argv)
     if args.steps <= 0 or args.repeats <= 0 or args.max_actions <= 0:
         raise SystemExit("--steps, --repeats and --max-actions must be positive")
@@ -570,6 +704,38 @@ def main(argv=None):
                         f"uncached {r['uncached']['updates_per_s']:.1f} upd/s, speedup {r['speedup']:.1f}x "
                         f"(cache built in {r['cached']['cache_build_s']:.1f} s, {r['cached']['cache_mb']:.0f} MB) "
                         f"[{time.perf_counter() - t0:.0f} s]")
+    stage_batches = parse_ints(args.stage_batches, "--stage-batches") if args.stage_batches else []
+    result["stages"] = {}
+    for size in args.sizes:
+        for stage_name in args.stages if stage_batches else []:
+            stage = STAGE_DEFS[stage_name]
+            for variant in args.variants:
+                if stage_name in ("perception", "vae", "imagery", "qa") and variant != args.variants[-1]:
+                    continue  # no navigator in these: one variant (the last, mind by default) is enough
+                if stage_name in ("vae", "imagery") and variant != "mind":
+                    continue  # only MIND has a world model
+                for b in stage_batches:
+                    paths = (True, False) if stage.frozen_frames is not None else (False,)
+                    eo = None
+                    if stage_name in RL_STAGES:
+                        if b not in env_only:
+                            env_only[b] = EnvOnly(Update("a2c", variant, size, b, ds, args.max_actions))
+                        eo = env_only[b]
+                    for cached in paths:
+                        t0 = time.perf_counter()
+                        path = ("cached" if cached else "uncached") if len(paths) == 2 else "update"
+                        r = bench_stage_parts(stage_name, variant, size, b, ds, args, cached, eo)
+                        result["stages"].setdefault(size, {}).setdefault(stage_name, {}).setdefault(
+                            variant, {}).setdefault(str(b), {})[path] = r
+                        log(f"{stage_name} {size} {variant} B={b} {path}: {r['updates_per_s']:.2f} upd/s, "
+                            f"{r['frames_per_s']:.0f} frames/s, compile {r['compile_s']:.1f} s; shares "
+                            + ", ".join(f"{k} {v:.2f}" for k, v in r["share"].items())
+                            + f" [{time.perf_counter() - t0:.0f} s]")
+    if result["stages"]:
+        result["stages_markdown"] = stage_table(result["stages"])
+        if args.markdown:
+            with open(args.markdown, "w") as f:
+                f.write(result["stages_markdown"] + "\n")
     if cache_batches:
         size, b = args.sizes[0], str(cache_batches[0])
         result["cache_speedup"] = {st: result["cache"][size][st][args.variants[0]][b]["speedup"]
