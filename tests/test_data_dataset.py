@@ -191,11 +191,10 @@ def test_unknown_version_and_missing_manifest(tiny, tmp_path, capsys):
     bad = str(tmp_path / "v99")
     shutil.copytree(tiny, bad)
     m = json.load(open(os.path.join(bad, "manifest.json")))
-    for old in (99, 1):  # 1: paths planned for the 4 cm contact skin; 99: from the future
-        m["format_version"] = old
-        json.dump(m, open(os.path.join(bad, "manifest.json"), "w"))
-        with pytest.raises(DatasetError, match=f"manifest.json: format version {old} .*regenerate it"):
-            verify(bad)
+    m["format_version"] = 99
+    json.dump(m, open(os.path.join(bad, "manifest.json"), "w"))
+    with pytest.raises(DatasetError, match="manifest.json: format version 99"):
+        verify(bad)
     assert main(["data", "stats", bad, "--json"]) != 0
     assert "manifest.json" in capsys.readouterr().err
     os.remove(os.path.join(bad, "manifest.json"))

@@ -226,11 +226,11 @@ def test_progressive_reward_is_geodesic_progress(vstep, state0, reference_distan
 def test_reward_stays_finite_off_the_grid(vreset, vstep, keys):
     """Regression: the soft contact lets the body squeeze (by ~1 cm of its skin) into gaps that the
     navigation grid, dilated by the full collision radius, calls blocked; there geodesic_distance is inf,
-    and r_p was -inf, then nan. This walk takes house 2033 into such a pocket."""
+    and r_p was -inf, then nan. This walk takes house 2039 into such a pocket (action 21 on)."""
     seeds = np.arange(2032, 2040)
     houses = [generate_house(int(s)) for s in seeds]
     scenes = stack([h.to_arrays(DEFAULT_MAX_BOXES) for h in houses])
-    rng = np.random.default_rng(14)
+    rng = np.random.default_rng(4)
     starts, targets = [], []
     for h in houses:
         free, origin = h.nav_grid()
@@ -252,7 +252,7 @@ def test_reward_stays_finite_off_the_grid(vreset, vstep, keys):
         off_grid |= off
         total += np.asarray(new.reward)
         state = new
-    assert off_grid.any(), "the walk no longer reaches an off-grid pocket (did the physics change?)"
+    assert off_grid[-1], "the walk no longer reaches an off-grid pocket in house 2039 (did the physics change?)"
     np.testing.assert_allclose(total, d_0 - np.asarray(state.info["dist_to_target"]), atol=1e-4)
 
 

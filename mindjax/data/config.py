@@ -6,7 +6,7 @@ import dataclasses
 
 from mindjax.scenes.config import HouseConfig
 
-FORMAT_VERSION = 2  # 2: the agent's contact skin grew to 6 cm, so the navigation grid's free space shrank
+FORMAT_VERSION = 1
 SPLITS = ("train", "val", "test")
 
 

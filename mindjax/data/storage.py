@@ -1,4 +1,4 @@
-"""The on-disk dataset format (version 2).
+"""The on-disk dataset format (version 1).
 
     DIR/manifest.json          format_version, generator config, seed, counts, sha256 + size of every file
     DIR/vocab.json             question and answer vocabularies
@@ -32,7 +32,7 @@ from mindjax.data.questions import QUESTION_TYPES
 from mindjax.data.vocab import ANSWER_VOCAB, MAX_QUESTION_TOKENS, QUESTION_VOCAB
 
 MANIFEST = "manifest.json"
-KNOWN_VERSIONS = (FORMAT_VERSION,)  # an older dataset's paths were planned for other physics
+KNOWN_VERSIONS = (1,)
 SCENE_FIELDS = ("box_center", "box_half", "box_rgba", "box_is_wall", "box_object", "box_mask", "room_rect",
                 "room_type", "room_mask", "bounds", "wall_height", "free", "grid_origin", "cell_size", "n_boxes")
 QUESTION_FIELDS = ("house", "type", "tokens", "answer", "referent", "subject", "room", "target_pose",
@@ -223,7 +223,7 @@ def read_manifest(path: str) -> dict:
         raise DatasetError(f"{mpath}: not a dataset manifest (no format_version / files)")
     if m["format_version"] not in KNOWN_VERSIONS:
         raise DatasetError(f"{mpath}: format version {m['format_version']!r} is not known "
-                           f"(this mindjax reads {list(KNOWN_VERSIONS)}): regenerate it with `mindjax data generate`")
+                           f"(this mindjax reads {list(KNOWN_VERSIONS)})")
     return m
 
 

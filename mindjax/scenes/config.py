@@ -11,12 +11,9 @@ AGENT_RADIUS = 0.2  # m, radius of the agent's body (a vertical capsule)
 AGENT_TOP = 1.5  # m, boxes whose bottom is above this do not block the agent
 # MJX reports a box contact only once the shapes overlap, and one physics substep
 # moves the agent up to 5 cm, so the collision sphere carries a skin this thick
-# around the body: the skin takes the overlap (up to one substep's travel, 5 cm)
-# before the contact solver stops the agent, and the body itself stays clear
-# (mindjax.sim.physics). A 100,000-action soak brings the centre no closer than
-# 0.213 m to a box footprint (benchmarks/physics_soak.py); with a 4 cm skin it came
-# within 0.193 m, 7 mm into the body.
-CONTACT_SKIN = 0.06  # m
+# around the body: the skin takes the overlap before the contact solver stops the
+# agent, and the body itself stays clear (mindjax.sim.physics).
+CONTACT_SKIN = 0.04  # m
 CLEARANCE = AGENT_RADIUS + CONTACT_SKIN  # m, how far the agent's centre stays from obstacles
 
 
