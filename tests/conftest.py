@@ -81,4 +81,18 @@ def mind_run(tmp_path_factory, tiny):
     import train_helpers as th
 
     return str(_build_once(tmp_path_factory, "mindjax_run_mind",
-                           lambda out: th.build_run(tiny, out, th.run_config("mind"))))
+                           lambda out: th.build_run(tiny, out, th.fixture_config())))
+
+
+# ----------------------------------------------------------------------------- xdist scheduling
+
+def pytest_collection_modifyitems(config, items):
+    """The tests of a module with a module-scoped fixture run on one xdist worker (pyproject's
+    `--dist loadgroup`): the fixture is then built, and its functions compiled, once, and two
+    workers never compile the same program at the same time. Every other test is handed to
+    whichever worker is free."""
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs = info.name2fixturedefs.values() if info is not None else ()
+        if any(d[-1].scope == "module" for d in defs if d):
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
