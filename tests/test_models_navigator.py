@@ -196,37 +196,3 @@ def test_config_validation():
     with pytest.raises(ValueError, match="image_dim"):
         nav = Navigator(NavigatorConfig(**SMALL))
         nav.planner_step(None, nav.initial_planner_carry((1,)), jnp.zeros((1, 5)), jnp.zeros((1, 8)), jnp.zeros((1,), jnp.int32), jnp.zeros((1, 12)))
-
-
-def test_mind_agent_composes_in_one_scan():
-    """Frames -> perception features and VAE codes; the imagery model steps at planner steps only
-    (with the planner's action) and its hidden state feeds the planner: one jitted lax.scan."""
-    from mindjax.models import VAE, ImageryConfig, ImageryModel, PerceptionCNN, PerceptionConfig, VAEConfig
-
-    vae = VAE(VAEConfig(latent_dim=6, channels=(4, 4, 4, 4)))
-    im = ImageryModel(ImageryConfig(latent_dim=6, hidden=12))
-    cnn = PerceptionCNN(PerceptionConfig(channels=(4, 4, 4, 4)))
-    nav = Navigator(NavigatorConfig(**{**SMALL, "image_dim": cnn.config.feature_dim}))
-    ks = jax.random.split(jax.random.key(0), 5)
-    params = {"vae": vae.init(ks[0]), "im": im.init(ks[1]), "cnn": cnn.init(ks[2]), "nav": nav.init(ks[3])}
-    frames = jax.random.uniform(ks[4], (6, 2, 64, 64, 3))
-    q = jnp.ones((2, 8))
-
-    @jax.jit
-    def rollout(params, key, frames):
-        def body(carry, x):
-            nav_c, im_c = carry
-            k, frame = x
-            feat = cnn.features(params["cnn"], frame)
-            m, _ = vae.encode(params["vae"], frame)
-            nav_c, out = nav.policy_step(params["nav"], k, nav_c, feat, q, im.hidden(im_c))
-            new_im_c, mix = im.step(params["im"], im_c, m, out.action)
-            im_c = jax.tree.map(lambda a, b: jnp.where(out.planned[:, None], a, b), new_im_c, im_c)
-            return (nav_c, im_c), (out.action, out.planned, vae.decode(params["vae"], mix.mean[..., 0]))
-
-        init = (nav.initial_carry((2,)), im.initial_carry((2,)))
-        return jax.lax.scan(body, init, (jax.random.split(key, frames.shape[0]), frames))
-
-    (nav_c, im_c), (actions, planned, mental) = rollout(params, jax.random.key(1), frames)
-    assert actions.shape == planned.shape == (6, 2) and mental.shape == (6, 2, 64, 64, 3)
-    assert bool(jnp.all(planned[0])) and bool(jnp.all(jnp.isfinite(im.hidden(im_c))))

@@ -1,0 +1,97 @@
+"""The agent as the product runs it: `Agent.act` stepped in one jitted scan is what the losses
+replay. `Agent.replay` on a sampled rollout reproduces the planner and controller logits and the
+values the rollout saw at every step, and the MIND input that bc builds from an expert path
+(`bc.prepare`) is the imagery state `Agent.act` reads when the expert drives it."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mindjax.data import load_dataset
+from mindjax.train import bc
+from mindjax.train.agent import Agent, AgentConfig, imagery_states
+from mindjax.train.config import BCStageConfig
+from mindjax.train.loop import StageData
+from mindjax.train.stage import StageContext, render_poses
+from mindjax.sim import CameraConfig
+
+import train_helpers as th
+
+T, B = 12, 3
+
+
+def _act_scan(agent, greedy=False):
+    """Agent.act over frames (T, B, S, S, 3), the actions its policy samples (or `forced` (T, B))."""
+
+    @jax.jit
+    def run(params, key, rgb, q, forced=None):
+        def body(carry, x):
+            k, frame, a = x
+            carry, out = agent.act(params, k, carry, frame, q, greedy=greedy, action=a)
+            p = out.policy
+            return carry, dict(features=out.features, minds=out.mind, codes=out.code, actions=out.action,
+                               planned=p.planned, forced=p.forced, planner_logits=p.planner_logits,
+                               controller_logits=p.controller_logits, values=p.value)
+
+        xs = (jax.random.split(key, rgb.shape[0]), rgb, forced)
+        return jax.lax.scan(body, agent.initial_carry(rgb.shape[1:2]), xs)[1]
+
+    return run
+
+
+@pytest.fixture(scope="module")
+def mind_agent():
+    agent = Agent(AgentConfig.create("mind", size="small", vocab_size=20, num_answers=7, max_len=6))
+    params = agent.init(jax.random.key(0))
+    # a planner that stops rarely, so that episodes have long runs the controller continues
+    pol = params["navigator"]["policy"]
+    params["navigator"]["policy"] = dict(pol, bias=pol["bias"].at[3].add(-3.0))
+    tokens = jax.random.randint(jax.random.key(1), (B, 6), 1, 20)
+    q = agent.encode_question(params, tokens, jnp.ones((B, 6), bool))
+    return agent, params, q
+
+
+def test_replay_reproduces_a_sampled_rollout(mind_agent):
+    agent, params, q = mind_agent
+    rgb = jax.random.uniform(jax.random.key(2), (T, B, 64, 64, 3))
+    rec = jax.device_get(_act_scan(agent)(params, jax.random.key(3), rgb, q))
+    planned = np.asarray(rec["planned"])
+    # the rollout has both kinds of step, and the controller chose at some of them
+    assert planned.any() and (~planned).any() and (~np.asarray(rec["forced"])).any()
+    rep = agent.replay(params["navigator"], q, rec["features"], rec["minds"], rec["actions"], rec["planned"])
+    tol = dict(rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(rep.planner_logits, rec["planner_logits"], **tol)
+    np.testing.assert_allclose(rep.controller_logits, rec["controller_logits"], **tol)
+    np.testing.assert_allclose(rep.values, rec["values"], **tol)
+    # the planner read the imagery state after (m_0, a_0) .. (m_{t-1}, a_{t-1}): what bc recomputes
+    minds = imagery_states(agent.imagery, params["imagery"], rec["codes"], rec["actions"])
+    np.testing.assert_allclose(minds, rec["minds"], **tol)
+    assert np.abs(rec["minds"][1:]).max() > 0
+
+
+def test_bc_inputs_are_what_the_agent_reads_behind_the_expert(tiny, mind_agent):
+    """bc.prepare on a whole expert path (level and window beyond its length: the window starts at
+    the path's first action) gives the features and MIND states Agent.act computes from the frames
+    at the path's poses when the expert's actions drive it."""
+    ds = load_dataset(tiny)
+    agent = Agent(th.run_config("mind").agent)
+    params = agent.init(jax.random.key(4))
+    batch = StageData(ds, 2, 0).batch_at(0)
+    L = int(ds.config.max_actions)
+    cfg = dataclasses.replace(BCStageConfig(), window=L, cache=False)
+    ctx = StageContext(agent, cfg, CameraConfig(width=64, height=64), path_length=L)
+    data = jax.jit(lambda p, b: bc.prepare(ctx, p, b, jax.random.key(5), {"level": jnp.int32(10 * L)}))(params, batch)
+    b = batch["batch"]
+    rgb = jnp.swapaxes(render_poses(b.scene, b.poses[:, :L], ctx.camera).rgb, 0, 1)
+    q = agent.encode_question(params, b.tokens, b.token_mask)
+    actions = jnp.swapaxes(b.actions[:, :L], 0, 1).astype(jnp.int32)
+    rec = jax.device_get(_act_scan(agent)(params, jax.random.key(6), rgb, q, actions))
+    mask = np.asarray(data["mask"])
+    assert mask.sum(0).min() > 3
+    np.testing.assert_array_equal(np.asarray(data["actions"])[mask], np.asarray(rec["actions"])[mask])
+    np.testing.assert_allclose(np.asarray(data["feats"])[mask], rec["features"][mask], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(data["minds"])[mask], rec["minds"][mask], rtol=1e-5, atol=1e-5)
+    assert np.abs(np.asarray(data["minds"])[mask]).max() > 0
