@@ -14,12 +14,16 @@ from mindjax.train.config import STAGES, load_config
 # the small agent and short windows / rollouts every training test uses
 SMALL = {"agent.size": "small", "bc.window": 12, "a2c.max_actions": 12, "reinforce.max_actions": 12}
 
-# the fixture run (`mind_run` in conftest): every stage once, in order, logged at every update
-# qa trains on frozen features computed once (mindjax.train.cache): its updates cost little, and it
-# trains long enough to answer held-out questions from what it sees (tests/test_train_qa.py)
-RUN_STEPS = {"perception": 40, "vae": 20, "imagery": 20, "qa": 400, "bc": 20, "a2c": 6, "reinforce": 6}
-RUN_LR = {"perception": 3e-3, "vae": 1e-3, "imagery": 3e-3, "qa": 3e-3, "bc": 5e-3, "a2c": 1e-3, "reinforce": 1e-3}
-RUN_BATCH = {"qa": 16}  # the QA loss is noisy over 4 questions
+# the fixture run (`mind_run` in conftest): every stage once, in order, logged at every update.
+# The stages whose held-out quality the suite checks train long enough to show it
+# (tests/test_learning.py): qa, bc and imagery on frozen inputs computed once (mindjax.train.cache,
+# FIXTURE_CACHE), so that their updates cost little; the vae renders its frames (one per question
+# per update).
+RUN_STEPS = {"perception": 40, "vae": 300, "imagery": 200, "qa": 400, "bc": 200, "a2c": 6, "reinforce": 6}
+RUN_LR = {"perception": 3e-3, "vae": 1e-3, "imagery": 3e-3, "qa": 3e-3, "bc": 3e-3, "a2c": 1e-3, "reinforce": 1e-3}
+RUN_BATCH = {"qa": 16, "vae": 16, "imagery": 16, "bc": 16}  # 4 frames or paths an update are too noisy to learn from
+# the fixture's bc imitates whole expert paths: its first level lies beyond every path of the dataset
+WHOLE_PATHS = 1000
 
 
 def run_overrides(**extra):
@@ -29,12 +33,12 @@ def run_overrides(**extra):
         ov[f"{s}.lr"] = RUN_LR[s]
         ov[f"{s}.log_every"] = 1
         ov[f"{s}.checkpoint_every"] = RUN_STEPS[s]
-    # the fixture's bc keeps its first level: one mastery check at the end, over every update,
-    # against master_accuracy 1.0 (the first updates are far from perfect)
+    # one mastery check at the end, against master_accuracy 1.0: the level stays where it started
+    ov["bc.curriculum_start"] = WHOLE_PATHS
     ov["bc.master_accuracy"] = 1.0
     ov["bc.check_every"] = RUN_STEPS["bc"]
-    # 20 updates of bc and imagery read far fewer frames than every path of the split: render them
-    # (tests/test_train_qa.py checks the cached bc and imagery updates against these)
+    # other tests train bc and imagery for a few updates: those read far fewer frames than a cache
+    # of every path pose costs to build, so they render (tests/test_train_qa.py checks cached = rendered)
     ov["bc.cache"] = False
     ov["imagery.cache"] = False
     ov.update(extra)
@@ -45,8 +49,16 @@ def run_config(variant="mind", **extra):
     return load_config(variant, overrides=run_overrides(**extra))
 
 
+# what the fixture run adds: its 200 updates of bc and imagery read the cache of every path pose
+FIXTURE_CACHE = {"bc.cache": True, "imagery.cache": True}
+
+
+def fixture_config(**extra):
+    return run_config("mind", **FIXTURE_CACHE, **extra)
+
+
 # bc with a curriculum that advances at every check (shared by the curriculum and resume tests)
-BC_CURRICULUM = {"bc.master_accuracy": 0.01, "bc.check_every": 2, "bc.checkpoint_every": 2}
+BC_CURRICULUM = {"bc.curriculum_start": 5, "bc.master_accuracy": 0.01, "bc.check_every": 2, "bc.checkpoint_every": 2}
 
 
 def build_run(data, path, config, stages=STAGES, steps=None, init_from=None):
