@@ -69,6 +69,23 @@ def test_expert_path_is_near_geodesic(expert_runs):
     assert np.all(forwards <= 1.35 * d0 + 0.5)
 
 
+def test_expert_turns_are_bounded(expert_runs):
+    """Turns, most of the expert's actions, are never wasted: no left right after a right (or the
+    reverse), no turn run over 180 degrees (20 turns of 9), and at most 20 turns to face the path
+    plus 8 a metre along it (measured: 4.3 to 6.9 a metre on these paths; a zig-zag expert fails)."""
+    _, _, _, final, traj, d0 = expert_runs
+    a = np.asarray(traj.action)
+    for i, n in enumerate(np.asarray(final.info["steps"])):
+        s = a[i, :n]
+        turn = (s == 1) | (s == 2)
+        assert not np.any(turn[:-1] & turn[1:] & (s[:-1] != s[1:])), (i, s.tolist())
+        run = 0
+        for t in turn:
+            run = run + 1 if t else 0
+            assert run <= 20, (i, s.tolist())
+        assert turn.sum() <= 20 + 8 * d0[i], (i, int(turn.sum()), float(d0[i]))
+
+
 def test_rewards_sum_to_distance_covered(expert_runs):
     """r_p telescopes: the sum of rewards is d_0 - d_T."""
     _, _, _, final, traj, d0 = expert_runs
