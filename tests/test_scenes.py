@@ -224,6 +224,15 @@ def test_door_graph_connects_all_rooms(houses):
         assert len({find(i) for i in range(n)}) == 1, h.seed
 
 
+def test_a_door_span_that_rounds_to_nothing_still_builds():
+    """House 3227's last split leaves exactly a door and its margins: the draw of the door's
+    position had a (rounded) negative range and raised; the door now sits in the middle."""
+    h = generate_house(3227)
+    assert len(h.doors) >= len(h.rooms) - 1
+    free, _ = h.nav_grid()
+    assert _n_components(free) == 1
+
+
 def _n_components(free):
     return scipy.ndimage.label(free, structure=FOUR)[1]
 

@@ -309,7 +309,9 @@ class _Builder:
             raise _Retry()
         ia, ib, s0, s1 = pairs[int(self.rng.integers(len(pairs)))]
         half_door = cfg.door_width / 2
-        mid = round(float(self.rng.uniform(s0 + self.DOOR_MARGIN + half_door, s1 - self.DOOR_MARGIN - half_door)), 2)
+        lo_mid, hi_mid = s0 + self.DOOR_MARGIN + half_door, s1 - self.DOOR_MARGIN - half_door
+        # s1 - s0 >= need, but the two sums can round to hi_mid a hair below lo_mid (house 3227)
+        mid = round(float(self.rng.uniform(lo_mid, max(hi_mid, lo_mid))), 2)
         d0, d1 = mid - half_door, mid + half_door
         self._wall(axis, c, lo, d0)
         self._wall(axis, c, d1, hi)
