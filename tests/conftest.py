@@ -74,6 +74,15 @@ def tiny(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def ds(tiny):
+    """The tiny dataset, loaded (and verified) once per worker: a session fixture, so that the
+    modules reading it are not held to one worker (pytest_collection_modifyitems below)."""
+    from mindjax.data import load_dataset
+
+    return load_dataset(tiny)
+
+
+@pytest.fixture(scope="session")
 def mind_run(tmp_path_factory, tiny):
     """A run folder of the small `mind` agent where every stage was trained once, in order
     (tests/train_helpers.py: RUN_STEPS, run_overrides), logged at every update. Later tests read

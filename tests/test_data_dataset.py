@@ -25,11 +25,6 @@ from mindjax.sim.camera import render
 from mindjax.sim.env import EQAEnv, Episode
 
 
-@pytest.fixture(scope="module")
-def ds(tiny):
-    return load_dataset(tiny)
-
-
 def _files(path):
     out = {}
     for root, _, names in os.walk(path):

@@ -32,11 +32,6 @@ from mindjax.train.stage import StageContext, make_update
 from mindjax.sim.env import EnvConfig, EQAEnv
 
 
-@pytest.fixture(scope="module")
-def ds(tiny):
-    return load_dataset(tiny)
-
-
 def _series(run, stage, key):
     return np.array([r[key] for r in th.metrics(run, stage)], np.float64)
 
