@@ -25,13 +25,19 @@ settings.load_profile(os.environ.get("MINDJAX_HYPOTHESIS_PROFILE", "mindjax"))
 
 import contextlib  # noqa: E402
 import fcntl  # noqa: E402
+import pathlib  # noqa: E402
 import shutil  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
 
 import pytest  # noqa: E402
 
 
 def _shared_root(tmp_path_factory):
-    """A folder every pytest-xdist worker of this session sees (the session's base temp)."""
+    """A folder every pytest-xdist worker of this session sees (the session's base temp), or the
+    one a crash retry (below) was handed, whose fixtures are built already."""
+    if os.environ.get(_RETRY_ROOT):
+        return pathlib.Path(os.environ[_RETRY_ROOT])
     base = tmp_path_factory.getbasetemp()
     return base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
 
@@ -105,3 +111,51 @@ def pytest_collection_modifyitems(config, items):
         defs = info.name2fixturedefs.values() if info is not None else ()
         if any(d[-1].scope == "module" for d in defs if d):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
+
+
+# ----------------------------------------------------------------------------- crashed workers
+
+# XLA (jaxlib 0.10) now and then aborts the whole process while it serialises a freshly compiled
+# program for JAX's persistent cache (compilation_cache.put_executable_and_time ->
+# executable.serialize(): "Fatal Python error: Aborted", no message, a different program each
+# time; the same program compiled again in a fresh process is written fine). xdist reports the test
+# the worker was running as failed, and --dist loadgroup cannot hand it to another worker. So:
+# when every failure of a run is such a crash, the crashed tests run once more, in one fresh
+# process that reuses this session's built fixtures and the now warm cache, and the run passes only
+# if they do. Any other failure is never retried.
+_RETRY_ROOT = "MINDJAX_TEST_SHARED_ROOT"
+_CRASH = "crashed while running"
+
+
+_FAILED, _CRASHED = set(), []  # on the controller: what failed, and which of those were crashes
+
+
+def pytest_runtest_logreport(report):
+    if os.environ.get("PYTEST_XDIST_WORKER") or not report.failed:
+        return
+    _FAILED.add(report.nodeid)
+    if _CRASH in str(report.longrepr) and report.nodeid not in _CRASHED:
+        _CRASHED.append(report.nodeid)
+
+
+@pytest.hookimpl(trylast=True)  # after xdist has shut its workers down
+def pytest_sessionfinish(session, exitstatus):
+    cfg, crashed = session.config, list(_CRASHED)
+    if os.environ.get("PYTEST_XDIST_WORKER") or os.environ.get(_RETRY_ROOT) or not crashed:
+        return
+    others = sorted(_FAILED - set(crashed))
+    tr = cfg.pluginmanager.get_plugin("terminalreporter")
+    say = tr.write_line if tr is not None else print
+    if others:
+        say(f"mindjax: {len(crashed)} test(s) lost to a crashed worker are not retried: "
+            f"{len(others)} other test(s) failed")
+        return
+    say(f"mindjax: retrying the {len(crashed)} test(s) whose worker crashed, in a fresh process: "
+        + ", ".join(crashed))
+    root = str(_shared_root(cfg._tmp_path_factory))
+    env = {**os.environ, _RETRY_ROOT: root}
+    rc = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-q", "-p", "no:cacheprovider",
+                          "--rootdir", str(cfg.rootpath), *crashed], cwd=str(cfg.rootpath), env=env)
+    say(f"mindjax: the retry {'passed' if rc == 0 else f'failed (exit {rc})'}")
+    if rc == 0:
+        session.exitstatus = pytest.ExitCode.OK
