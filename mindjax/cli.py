@@ -179,10 +179,15 @@ def cmd_eval(args) -> int:
     from mindjax.data import load_dataset
     from mindjax.eval.evaluate import evaluate, load_agent, write_eval
 
-    agent, params, info = load_agent(args.run, args.stage, need_navigator=args.driver == "agent")
+    if args.imagery:  # the world model alone: no navigator or answerer needed
+        agent, params, info = load_agent(args.run, models=("vae", "imagery"))
+    else:
+        agent, params, info = load_agent(args.run, args.stage, need_navigator=args.driver == "agent")
     data = args.data or info["data"]
     if not data:
         raise ValueError(f"{args.run!r} does not record its dataset; pass --data DIR")
+    if args.imagery:
+        return _eval_imagery(args, agent, params, data)
     result = evaluate(agent, params, load_dataset(data), split=args.split, max_actions=args.max_actions,
                       batch_size=args.batch_size, seed=args.seed, driver=args.driver, progress=not args.quiet,
                       limit=args.limit)
@@ -191,6 +196,25 @@ def cmd_eval(args) -> int:
     paths = write_eval(args.run, result)
     print(json.dumps({"json": paths[0], "markdown": paths[1], "all": result["aggregate"]["all"],
                       "by_type": result["by_type"]["all"]}, sort_keys=True))
+    return 0
+
+
+def _eval_imagery(args, agent, params, data) -> int:
+    from mindjax.data import load_dataset
+    from mindjax.eval.imagery import imagery_metrics, write_imagery_eval
+    from mindjax.train.config import ImageryStageConfig
+
+    ahead = args.ahead
+    if ahead is None:  # the k the run's imagery stage trained for
+        path = os.path.join(args.run, "config-imagery.json")
+        ahead = json.load(open(path))["config"]["ahead"] if os.path.isfile(path) else ImageryStageConfig().ahead
+    result = imagery_metrics(agent, params, load_dataset(data), split=args.split, ahead=int(ahead),
+                             questions=args.questions, progress=not args.quiet)
+    result.update(run=os.path.abspath(args.run), variant=agent.config.variant)
+    paths = write_imagery_eval(args.run, result)
+    keys = ("vae_recon_mse", "mean_frame_mse", "imagery_mse", "copy_mse", "imagery_nll", "copy_nll", "active_units",
+            "latent_dim")
+    print(json.dumps({"json": paths[0], "markdown": paths[1], **{k: result[k] for k in keys}}, sort_keys=True))
     return 0
 
 
@@ -267,6 +291,12 @@ def main(argv=None) -> int:
     ev.add_argument("--limit", type=int, default=None, help="only the first N questions")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--quiet", action="store_true")
+    ev.add_argument("--imagery", action="store_true",
+                    help="the world model instead (mind): VAE reconstruction vs the mean frame, imagery vs copying "
+                         "the present, active latent units; RUN/eval/<split>-imagery[-N].{json,md}")
+    ev.add_argument("--questions", type=int, default=100, help="with --imagery: the split's first N questions (0: all)")
+    ev.add_argument("--ahead", type=int, default=None,
+                    help="with --imagery: actions ahead the imagery predicts (default: the run's imagery.ahead)")
     ev.set_defaults(func=cmd_eval)
     viz = sub.add_parser("viz", help="pictures of a trained agent")
     vsub = viz.add_subparsers(dest="viz_command", required=True)

@@ -111,13 +111,16 @@ NAV_STAGES = ("a2c", "reinforce", "bc")
 _DRIVER_ONLY = ("navigator", "question", "vae", "imagery")
 
 
-def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = True) -> tuple[Agent, dict, dict]:
+def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = True,
+               models: tuple[str, ...] | None = None) -> tuple[Agent, dict, dict]:
     """(agent, params, info) of a run folder: every model the variant uses, each from the stage that
     trained it (in this run, or in the run it took pretrained models from). The navigator comes from
     `nav_stage`, or the last of a2c / reinforce / bc that finished. With `need_navigator=False` (a
     scripted driver), a run with no finished navigation stage is evaluated too: the models only the
     agent's own navigation reads (navigator, question, vae, imagery) that no stage has trained are
-    freshly initialised, and named in info["untrained"]. info: {"nav_stage", "data", "variant", "untrained"}."""
+    freshly initialised, and named in info["untrained"]. With `models`, only those are loaded, each
+    from a finished stage (none freshly initialised; no navigation stage needed unless a navigator
+    model is named). info: {"nav_stage", "data", "variant", "untrained"}."""
     import json
     import os
 
@@ -138,6 +141,9 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
     cfg = TrainConfig(agent=agent_cfg)
     camera = camera_for(agent_cfg)
     roots = [os.path.abspath(run)]  # and, through load_stage_params, the runs it took models from
+    explicit = models is not None
+    if explicit:
+        need_navigator = bool({"navigator", "question"} & set(models))
     if nav_stage is None:
         nav_stage = next((s for s in NAV_STAGES if s in summary), None)
         if nav_stage is None and need_navigator:
@@ -145,11 +151,16 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
                              f"(or evaluate the answerer alone with --driver expert)")
     elif nav_stage not in summary:
         raise ValueError(f"{run!r}: stage {nav_stage!r} has not finished (finished: {sorted(summary)})")
-    models = ["qa", "question", "navigator"]
+    uses = ["qa", "question", "navigator"]
     if agent_cfg.variant != "blindfold":
-        models.append("perception")
+        uses.append("perception")
     if agent_cfg.variant == "mind":
-        models += ["vae", "imagery"]
+        uses += ["vae", "imagery"]
+    if models is None:
+        models = uses
+    elif set(models) - set(uses):
+        raise ValueError(f"{run!r}: the run's variant {agent_cfg.variant!r} has no "
+                         f"{' or '.join(repr(m) for m in models if m not in uses)} model (it uses {', '.join(uses)})")
     agent = Agent(agent_cfg)
     params, untrained = {}, []
     for m in models:
@@ -160,13 +171,27 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
                 params.update(got)
                 break
         else:
-            if need_navigator or m not in _DRIVER_ONLY:
-                raise ValueError(f"{run!r}: no finished stage holds the {m!r} parameters ({' / '.join(PRODUCERS[m])})")
+            if explicit or need_navigator or m not in _DRIVER_ONLY:
+                raise ValueError(f"{run!r}: no finished stage holds the {m!r} parameters: train "
+                                 f"{' / '.join(PRODUCERS[m])} first (`mindjax train {PRODUCERS[m][-1]}`)")
             params.update(agent.init(jax.random.key(0), (m,)))
             untrained.append(m)
     data = next((summary[s].get("data") for s in ((nav_stage,) if nav_stage else ()) + ("qa", "perception")
-                 if s in summary and summary[s].get("data")), None)
+                 + tuple(summary) if s in summary and summary[s].get("data")), None)
     return agent, params, {"nav_stage": nav_stage, "data": data, "variant": agent_cfg.variant, "untrained": untrained}
+
+
+def fresh_eval_paths(run: str, base: str) -> tuple[str, str]:
+    """RUN/eval/BASE[-N].json and .md for the first N that names neither file (N from 2)."""
+    import os
+
+    folder = os.path.join(run, "eval")
+    os.makedirs(folder, exist_ok=True)
+    name, k = base, 1
+    while os.path.exists(os.path.join(folder, name + ".json")) or os.path.exists(os.path.join(folder, name + ".md")):
+        k += 1
+        name = f"{base}-{k}"
+    return os.path.join(folder, name + ".json"), os.path.join(folder, name + ".md")
 
 
 def write_eval(run: str, result: dict) -> tuple[str, str]:
@@ -176,14 +201,7 @@ def write_eval(run: str, result: dict) -> tuple[str, str]:
 
     from mindjax.eval.metrics import by_type_markdown, to_markdown
 
-    folder = os.path.join(run, "eval")
-    os.makedirs(folder, exist_ok=True)
-    base = f"{result['split']}-{result.get('nav_stage') or 'no-navigator'}-{result['driver']}"
-    name, k = base, 1
-    while os.path.exists(os.path.join(folder, name + ".json")) or os.path.exists(os.path.join(folder, name + ".md")):
-        k += 1
-        name = f"{base}-{k}"
-    jp, mp = os.path.join(folder, name + ".json"), os.path.join(folder, name + ".md")
+    jp, mp = fresh_eval_paths(run, f"{result['split']}-{result.get('nav_stage') or 'no-navigator'}-{result['driver']}")
     with open(jp, "w") as f:
         json.dump(result, f, indent=1, sort_keys=True)
     title = f"# {result.get('variant', '')} {result.get('nav_stage', '')} on {result['split']} (driver {result['driver']}, max {result['max_actions']} actions)\n\n"

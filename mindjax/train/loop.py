@@ -53,6 +53,9 @@ assert tuple(STAGE_DEFS) == STAGES
 # which stage's final parameters stand for a model, latest first
 PRODUCERS = {"perception": ("perception",), "vae": ("vae",), "imagery": ("imagery",), "qa": ("qa",),
              "navigator": ("a2c", "reinforce", "bc"), "question": ("a2c", "reinforce", "bc")}
+# sub-configs a model's parameters were trained against besides its own, checked when they are
+# loaded: the imagery model reads and predicts the codes of the VAE its stage had frozen
+CONFIG_READS = {"imagery": ("vae",)}
 # fields of a stage config that do not change what a checkpoint holds
 _CADENCE = ("steps", "log_every", "checkpoint_every", "cache")
 
@@ -189,7 +192,8 @@ def load_stage_params(run_paths: list[str], stage: str, cfg: TrainConfig, camera
             step = ck.latest_step()
             if step is None:
                 continue
-            state = ck.restore(template, step, only=tuple(f"agent.{m}" for m in models))
+            state = ck.restore(template, step, only=tuple(f"agent.{x}" for m in models
+                                                          for x in (m,) + CONFIG_READS.get(m, ())))
         finally:
             ck.close()
         return {m: state.params[m] for m in models}

@@ -1,0 +1,195 @@
+"""How well a run's world model sees and imagines, on held-out houses' expert paths.
+
+    result = imagery_metrics(agent, params, dataset, split="test", ahead=5)
+    mindjax eval --run RUN --split test --imagery      # RUN/eval/test-imagery[-N].{json,md}
+
+Over the first `questions` selected questions of the split (their houses are held out: the
+splits share none), every pose of each expert path is rendered at the agent's camera and
+encoded by the VAE (posterior mean m_t). Then, against baselines that know nothing:
+
+- `vae_recon_mse`: per-pixel mean squared error (RGB in [0, 1]) of decode(m_t) against the frame;
+- `mean_frame_mse`: the same for one constant image, the train split's mean frame (over the
+  poses of its first `questions` questions): a VAE that draws the mean image scores this;
+- `imagery_mse`: the MDN-RNN, stepped along the path from a zero carry on (m_t, a_t) as the
+  imagery stage trains it, predicts m_{t+k} (k = `ahead`); the decoded mixture mean against the
+  real frame at t + k;
+- `copy_mse`: decode(m_t), the present, against that same future frame ("nothing changes");
+- `imagery_nll`: the mixture's negative log-likelihood of the true m_{t+k}, per latent dimension
+  (the imagery stage's loss); `copy_nll`: that of a unit-variance Gaussian centred on m_t;
+- `active_units`: latent dimensions whose posterior mean varies over the frames (variance > 0.01),
+  out of `latent_dim`.
+
+Imagery figures average over the steps t with t + k within the path (t < n, t + k <= n).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mindjax.data.storage import SCENE_FIELDS
+from mindjax.models import imagery as mdn
+from mindjax.scenes.arrays import SceneArrays
+from mindjax.sim.camera import render
+
+CHUNK = 256  # poses per jitted call
+ACTIVE_VARIANCE = 0.01
+
+
+@functools.lru_cache(maxsize=8)
+def _encoder(agent, camera):
+    def fn(params, scene, poses):
+        rgb = jax.vmap(lambda s, p: render(s, p, camera))(scene, poses).rgb
+        mu = agent.code(params, rgb)
+        return rgb, mu, agent.mental_image(params, mu)
+
+    return jax.jit(fn)
+
+
+@functools.lru_cache(maxsize=8)
+def _observe(agent):
+    def fn(params, ms, acts):
+        im = agent.imagery
+        return im.observe(params["imagery"], im.initial_carry(ms.shape[1:2]), ms, acts)[1]
+
+    return jax.jit(fn)
+
+
+@functools.lru_cache(maxsize=8)
+def _decoder(agent):
+    return jax.jit(agent.mental_image)
+
+
+def _path_frames(agent, params, camera, split, qidx, progress_desc=None):
+    """rgb (P, S, S, 3), codes (P, D), reconstructions (P, S, S, 3) of every pose of the questions
+    qidx, and offsets (len(qidx) + 1,) of each question's poses in them."""
+    q, sc = split.questions, split.scenes
+    n = q["n_actions"][qidx].astype(np.int64)
+    offsets = np.concatenate([[0], np.cumsum(n + 1)])
+    qi = np.repeat(qidx, n + 1)
+    ti = np.concatenate([np.arange(k + 1) for k in n]) if len(n) else np.zeros(0, np.int64)
+    fn = _encoder(agent, camera)
+    outs = []
+    bar = None
+    if progress_desc:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(qi), desc=progress_desc, unit="frame")
+    for i in range(0, len(qi), CHUNK):
+        sel = np.resize(np.arange(i, min(i + CHUNK, len(qi))), CHUNK)
+        house = q["house"][qi[sel]]
+        scene = SceneArrays(**{f: jnp.asarray(sc[f][house]) for f in SCENE_FIELDS})
+        out = jax.device_get(fn(params, scene, jnp.asarray(q["expert_poses"][qi[sel], ti[sel]])))
+        m = min(CHUNK, len(qi) - i)
+        outs.append([np.asarray(x[:m]) for x in out])
+        if bar is not None:
+            bar.update(m)
+    if bar is not None:
+        bar.close()
+    rgb, mu, recon = (np.concatenate([o[j] for o in outs]) for j in range(3))
+    return rgb, mu, recon, offsets
+
+
+def _first(split, k):
+    idx = np.flatnonzero(split.selected)
+    return idx[:k] if k else idx
+
+
+def imagery_metrics(agent, params, dataset, split: str = "test", ahead: int = 5, questions: int = 100,
+                    progress: bool = False) -> dict:
+    """The world model's figures (module docstring) over `questions` questions of `split` (0: all)."""
+    from mindjax.train.loop import camera_for
+
+    if not agent.config.uses_mind:
+        raise ValueError(f"--imagery: the run's variant {agent.config.variant!r} has no world model (only mind has)")
+    if not isinstance(ahead, int) or ahead <= 0:
+        raise ValueError(f"ahead: must be a positive integer (got {ahead!r})")
+    camera = camera_for(agent.config)
+    test = dataset[split]
+    qidx = _first(test, questions)
+    train_rgb = _path_frames(agent, params, camera, dataset["train"], _first(dataset["train"], questions))[0]
+    mean_frame = train_rgb.mean(axis=0)
+    del train_rgb
+    rgb, mu, recon, off = _path_frames(agent, params, camera, test, qidx,
+                                       progress_desc=f"world model on {split}" if progress else None)
+
+    def mse(a, b):
+        return float(np.mean((np.asarray(a, np.float64) - np.asarray(b, np.float64)) ** 2))
+
+    q = test.questions
+    D = mu.shape[-1]
+    n = q["n_actions"][qidx].astype(np.int64)
+    L = int(n.max()) if len(n) else 1
+    # every path at once, padded to the longest: codes (L, Q, D) and actions (L, Q), time-major
+    pos = off[:-1, None] + np.minimum(np.arange(L)[None], n[:, None])  # (Q, L) rows of mu, clamped
+    ms = np.swapaxes(mu[pos], 0, 1)
+    acts = np.swapaxes(q["actions"][qidx, :L].astype(np.int32), 0, 1)
+    mix = _observe(agent)(params, jnp.asarray(ms), jnp.asarray(acts))
+    t, j = np.nonzero((np.arange(L)[:, None] + ahead <= n[None, :]))  # steps whose target is on the path
+    now, future = off[j] + t, off[j] + t + ahead  # rows of the present and the target frame
+    target = mu[future]
+    picked = jax.tree.map(lambda x: x[t, j], mix)
+    pred = np.asarray(mdn.mean(picked))
+    im_nll = float(-np.sum(np.asarray(mdn.log_prob(picked, jnp.asarray(target)))))
+    copy_nll = float(np.sum(0.5 * (target - mu[now]) ** 2 + 0.5 * math.log(2 * math.pi)))
+    decode = _decoder(agent)
+    im_se = copy_se = 0.0
+    for i in range(0, len(t), CHUNK):
+        sel = np.resize(np.arange(i, min(i + CHUNK, len(t))), CHUNK)
+        m = min(CHUNK, len(t) - i)
+        imagined = np.asarray(decode(params, jnp.asarray(pred[sel])))[:m].astype(np.float64)
+        real = rgb[future[sel[:m]]].astype(np.float64)
+        im_se += float(np.sum((imagined - real) ** 2))
+        copy_se += float(np.sum((recon[now[sel[:m]]].astype(np.float64) - real) ** 2))
+    n_steps = len(t)
+    n_pix = n_steps * int(np.prod(rgb.shape[1:]))
+    var = mu.var(axis=0)
+    return {
+        "split": split,
+        "questions": int(len(qidx)),
+        "frames": int(len(rgb)),
+        "ahead": ahead,
+        "imagery_steps": n_steps,
+        "latent_dim": int(D),
+        "vae_recon_mse": mse(recon, rgb),
+        "mean_frame_mse": mse(np.broadcast_to(mean_frame, rgb.shape), rgb),
+        "imagery_mse": im_se / max(n_pix, 1),
+        "copy_mse": copy_se / max(n_pix, 1),
+        "imagery_nll": im_nll / max(n_steps * D, 1),
+        "copy_nll": copy_nll / max(n_steps * D, 1),
+        "active_units": int(np.sum(var > ACTIVE_VARIANCE)),
+        "posterior_mean_variance": [float(v) for v in var],
+    }
+
+
+def imagery_markdown(r: dict) -> str:
+    rows = [
+        ("VAE reconstruction MSE", r["vae_recon_mse"], "mean train frame", r["mean_frame_mse"]),
+        (f"imagined frame {r['ahead']} actions ahead, MSE", r["imagery_mse"], "present frame (copy)", r["copy_mse"]),
+        ("imagery NLL per latent dim", r["imagery_nll"], "unit Gaussian on the present code", r["copy_nll"]),
+    ]
+    out = ["| measure | model | baseline | baseline value | model / baseline |", "|---|---|---|---|---|"]
+    for name, v, bname, b in rows:
+        ratio = f"{v / b:.3f}" if b > 0 else "-"
+        out.append(f"| {name} | {v:.5f} | {bname} | {b:.5f} | {ratio} |")
+    out.append(f"\nactive latent units (posterior-mean variance > {ACTIVE_VARIANCE}): "
+               f"{r['active_units']} / {r['latent_dim']}; {r['questions']} questions, {r['frames']} frames, "
+               f"{r['imagery_steps']} imagery steps.")
+    return "\n".join(out)
+
+
+def write_imagery_eval(run: str, result: dict) -> tuple[str, str]:
+    """RUN/eval/<split>-imagery[-N].json and .md (never overwriting)."""
+    import json
+
+    from mindjax.eval.evaluate import fresh_eval_paths
+
+    jp, mp = fresh_eval_paths(run, f"{result['split']}-imagery")
+    with open(jp, "w") as f:
+        json.dump(result, f, indent=1, sort_keys=True)
+    with open(mp, "w") as f:
+        f.write(f"# World model of {result.get('run', '')} on {result['split']}\n\n" + imagery_markdown(result) + "\n")
+    return jp, mp
