@@ -41,6 +41,9 @@ def run_overrides(**extra):
     # of every path pose costs to build, so they render (tests/test_train_qa.py checks cached = rendered)
     ov["bc.cache"] = False
     ov["imagery.cache"] = False
+    # the plain beta-VAE: the learning tests' thresholds were measured with it (the free bits
+    # themselves: tests/test_models_vae.py)
+    ov["vae.free_bits"] = 0.0
     ov.update(extra)
     return ov
 

@@ -16,11 +16,15 @@ multiple of 16 does.
     mu, logvar = vae.encode(params, frames)          # frames (..., S, S, 3) float32 in [0, 1]
     m = vae.sample(key, mu, logvar)                  # reparameterised draw
     recon = vae.decode(params, m)                    # (..., S, S, 3)
-    total, parts = vae.loss(params, key, frames, beta)
+    total, parts = vae.loss(params, key, frames, beta, free_bits)
 
 Loss (per frame, then averaged over the batch): recon = sum over pixels of the
 squared error; kl = KL(N(mu, diag exp(logvar)) || N(0, I)) in closed form,
-summed over latent dimensions; total = recon + beta * kl.
+summed over latent dimensions; total = recon + beta * sum_d max(kl_d, free_bits),
+kl_d the batch mean of dimension d's KL. `free_bits` (nats per dimension, 0: the
+plain beta-VAE) is the "free bits" of Kingma et al. (2016): a dimension whose KL
+is under it costs nothing, so the encoder is not pushed to switch it off before
+the decoder has learnt to use it (posterior collapse).
 """
 
 from __future__ import annotations
@@ -134,12 +138,14 @@ class VAE(C.PureModel):
         C.check_last_dim("VAE.decode", "m", m, self.config.latent_dim, "VAEConfig.latent_dim")
         return self.module.apply({"params": params}, jnp.asarray(m, jnp.float32), method=_VAEModule.decode)
 
-    def loss(self, params, key, frames, beta=1.0):
-        """(total, {"recon", "kl"}): batch means of the per-frame sum-of-squares error and closed-form KL."""
+    def loss(self, params, key, frames, beta=1.0, free_bits=0.0):
+        """(total, {"recon", "kl"}): batch means of the per-frame sum-of-squares error and closed-form
+        KL; total = recon + beta * sum_d max(batch mean KL of dimension d, free_bits)."""
         mu, logvar = self.encode(params, frames)
         m = gaussian_sample(key, mu, logvar)
         recon = self.decode(params, m)
-        rec = jnp.sum((recon - frames) ** 2, axis=(-3, -2, -1))
-        kl = kl_divergence(mu, logvar)
-        rec, kl = jnp.mean(rec), jnp.mean(kl)
-        return rec + beta * kl, {"recon": rec, "kl": kl}
+        rec = jnp.mean(jnp.sum((recon - frames) ** 2, axis=(-3, -2, -1)))
+        kl_d = 0.5 * (jnp.exp(logvar) + mu**2 - 1.0 - logvar)
+        kl_d = jnp.mean(kl_d.reshape(-1, kl_d.shape[-1]), axis=0)  # (latent_dim,)
+        kl = jnp.sum(kl_d)
+        return rec + beta * jnp.sum(jnp.maximum(kl_d, free_bits)), {"recon": rec, "kl": kl}

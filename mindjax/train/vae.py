@@ -1,5 +1,6 @@
 """Stage `vae`: the mental autoencoder (beta-VAE) on frames at random poses of the expert paths
-(Adam, lr 1e-4 as in the paper; `VAEStageConfig.beta` weighs the KL term)."""
+(Adam, lr 1e-4 as in the paper; `VAEStageConfig.beta` weighs the KL term, `free_bits` the nats
+per latent dimension it leaves free)."""
 
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ def prepare(ctx, params, batch, key, extra):
 
 
 def loss(ctx, params, data, extra, key):
-    return ctx.agent.vae.loss(params["vae"], key, data["rgb"], beta=ctx.config.beta)
+    return ctx.agent.vae.loss(params["vae"], key, data["rgb"], beta=ctx.config.beta, free_bits=ctx.config.free_bits)
 
 
 STAGE = Stage(name="vae", trains=("vae",), needs=(), prepare=prepare, loss=loss, key_metric="recon",
