@@ -127,28 +127,37 @@ _RETRY_ROOT = "MINDJAX_TEST_SHARED_ROOT"
 _CRASH = "crashed while running"
 
 
-_FAILED, _CRASHED = set(), []  # on the controller: what failed, and which of those were crashes
+_FAILED, _CRASHED = set(), []  # on the controller: the failures, and the crashes held for a retry
 
 
+@pytest.hookimpl(tryfirst=True)  # before the session and the terminal count it
 def pytest_runtest_logreport(report):
     if os.environ.get("PYTEST_XDIST_WORKER") or not report.failed:
         return
-    _FAILED.add(report.nodeid)
-    if _CRASH in str(report.longrepr) and report.nodeid not in _CRASHED:
-        _CRASHED.append(report.nodeid)
+    if _CRASH in str(report.longrepr) and not os.environ.get(_RETRY_ROOT):
+        if report.nodeid not in _CRASHED:
+            _CRASHED.append(report.nodeid)
+        report.outcome = "rerun"  # its verdict is the retry's, at the session's end
+    else:
+        _FAILED.add(report.nodeid)
+
+
+def pytest_report_teststatus(report, config):
+    if report.outcome == "rerun":
+        return "rerun", "R", "RERUN"
 
 
 @pytest.hookimpl(trylast=True)  # after xdist has shut its workers down
 def pytest_sessionfinish(session, exitstatus):
     cfg, crashed = session.config, list(_CRASHED)
-    if os.environ.get("PYTEST_XDIST_WORKER") or os.environ.get(_RETRY_ROOT) or not crashed:
+    if os.environ.get("PYTEST_XDIST_WORKER") or not crashed:
         return
-    others = sorted(_FAILED - set(crashed))
     tr = cfg.pluginmanager.get_plugin("terminalreporter")
     say = tr.write_line if tr is not None else print
-    if others:
-        say(f"mindjax: {len(crashed)} test(s) lost to a crashed worker are not retried: "
-            f"{len(others)} other test(s) failed")
+    if _FAILED:
+        say(f"mindjax: not retried, as {len(_FAILED)} other test(s) failed: the {len(crashed)} test(s) whose "
+            f"worker crashed: " + ", ".join(crashed))
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
         return
     say(f"mindjax: retrying the {len(crashed)} test(s) whose worker crashed, in a fresh process: "
         + ", ".join(crashed))
@@ -157,5 +166,5 @@ def pytest_sessionfinish(session, exitstatus):
     rc = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-q", "-p", "no:cacheprovider",
                           "--rootdir", str(cfg.rootpath), *crashed], cwd=str(cfg.rootpath), env=env)
     say(f"mindjax: the retry {'passed' if rc == 0 else f'failed (exit {rc})'}")
-    if rc == 0:
-        session.exitstatus = pytest.ExitCode.OK
+    # the session counted the crash as a failure before the report was marked a rerun
+    session.exitstatus = pytest.ExitCode.OK if rc == 0 else pytest.ExitCode.TESTS_FAILED

@@ -26,6 +26,13 @@ def test_really_fails():
     assert 1 == 2
 '''
 
+ALWAYS = '''
+import os
+
+def test_kills_its_worker_every_time():
+    os.abort()
+'''
+
 
 def _run(tmp_path, *files):
     for i, text in enumerate(files):
@@ -36,18 +43,27 @@ def _run(tmp_path, *files):
     out = subprocess.run([sys.executable, "-m", "pytest", "-n", "2", "--dist", "loadgroup", "-q", "-p", "no:cacheprovider",
                           "--basetemp", str(tmp_path / "base"), "--rootdir", str(tmp_path), str(tmp_path)],
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
-    return out.returncode, out.stdout + out.stderr
+    log = out.stdout + out.stderr
+    summary = [line for line in log.splitlines() if " in " in line and ("passed" in line or "failed" in line)]
+    return out.returncode, log, summary[-1] if summary else ""  # the outer run's, after the retry's
 
 
 def test_a_crashed_test_that_passes_on_retry_passes_the_run(tmp_path):
-    rc, log = _run(tmp_path, SUITE)
+    rc, log, summary = _run(tmp_path, SUITE)
     assert "retrying the 1 test(s) whose worker crashed" in log and "test_kills_its_worker_once" in log, log
     assert "the retry passed" in log, log
     assert rc == 0, log
+    assert "1 rerun" in summary and "failed" not in summary, summary
+
+
+def test_a_test_that_crashes_again_fails_the_run(tmp_path):
+    rc, log, _ = _run(tmp_path, SUITE, ALWAYS)
+    assert "retrying the 2 test(s)" in log and "the retry failed" in log, log
+    assert rc == 1, log
 
 
 def test_a_run_with_another_failure_is_not_retried(tmp_path):
-    rc, log = _run(tmp_path, SUITE, FAILING)
+    rc, log, summary = _run(tmp_path, SUITE, FAILING)
     assert rc == 1, log
-    assert "are not retried: 1 other test(s) failed" in log, log
-    assert "the retry passed" not in log, log
+    assert "not retried, as 1 other test(s) failed" in log, log
+    assert "retrying" not in log and "1 failed" in summary, log
