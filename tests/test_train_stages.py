@@ -296,31 +296,10 @@ def test_bc_curriculum_in_a_run(tiny, mind_run, tmp_path):
     assert th.summary(mind_run)["bc"]["curriculum_level"] == th.WHOLE_PATHS
 
 
-# ----------------------------------------------------------------------------- variants and reward switches
+# ----------------------------------------------------------------------------- compiling once
 
-
-def test_pacman_bc_then_a2c_has_no_planned_reward(tiny, mind_run, tmp_path):
-    cfg = th.run_config("pacman")
-    run = tmp_path / "pacman"
-    # pacman reads only the perception and QA models of the mind run (their configs are the same)
-    th.build_run(tiny, run, cfg, stages=("bc", "a2c"), steps={"bc": 3, "a2c": 3}, init_from=mind_run)
-    recs = th.metrics(run, "a2c")
-    assert len(recs) == 3
-    assert all(r["r_m"] == 0.0 for r in recs)
-    assert any(r["r_p"] != 0.0 for r in recs)
-    assert all(math.isfinite(r["loss"]) for r in recs + th.metrics(run, "bc"))
-
-
-def test_a2c_without_progressive_reward(tiny, mind_run, tmp_path):
-    cfg = th.run_config("mind", **{"a2c.rewards.use_progressive": False})
-    assert cfg.a2c.rewards == RewardConfig(use_progressive=False)
-    run = tmp_path / "no_rp"
-    run_stage("a2c", tiny, str(run), cfg, steps=3, quiet=True, init_from=mind_run)
-    recs = th.metrics(run, "a2c")
-    assert [r["r_p"] for r in recs] == [0.0, 0.0, 0.0]
-    assert any(r["d_delta"] != 0.0 for r in recs)  # the agent moved: r_p would not have been 0
-    for r in recs:
-        assert r["return"] == pytest.approx(r["r_m"] + r["r_f"], abs=1e-6)
+# (the reward switches and pacman's missing planned reward: the experiments' runs,
+# tests/test_experiments.py)
 
 
 @pytest.mark.parametrize("stage", STAGES)
@@ -338,5 +317,9 @@ def test_each_update_compiles_once(tiny, mind_run, tmp_path, stage):
     scfg = dataclasses.replace(cfg.stage(stage), steps=steps)
     ds = load_dataset(tiny)
     ctx = StageContext(Agent(cfg.agent), scfg, camera_for(cfg.agent), path_length=int(ds.config.max_actions))
-    update = loop._jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat))
+    update = loop.jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat))
     assert update._cache_size() == 1, f"{stage}: the update was compiled {update._cache_size()} times"
+    # a run that differs only in the loop's fields (budget, cadence, questions) shares that update
+    other = dataclasses.replace(ctx, config=dataclasses.replace(scfg, steps=7, log_every=3, checkpoint_every=2,
+                                                                split="val", questions=5))
+    assert loop.jitted_update(STAGE_DEFS[stage], other, tuple(DataParallel().mesh.devices.flat)) is update

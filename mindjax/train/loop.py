@@ -220,11 +220,30 @@ def frozen_params(stage: Stage, cfg: TrainConfig, camera, run_path: str, init_fr
 
 # ----------------------------------------------------------------------------- the loop
 
+# the stage-config fields only this loop reads (how long, how often, which questions, whether
+# frozen inputs are cached): the update of a stage must not depend on them, so that runs that differ
+# only there (the budgets, the few-shot sizes and splits) share one compiled update
+LOOP_FIELDS = ("steps", "log_every", "checkpoint_every", "split", "questions", "cache", "val_every", "patience")
+
+
+def update_context(ctx: StageContext) -> StageContext:
+    """`ctx` with the loop's fields of its stage config at their defaults: the key of the update."""
+    cfg = ctx.config
+    defaults = {f.name: f.default for f in dataclasses.fields(cfg) if f.name in LOOP_FIELDS}
+    return dataclasses.replace(ctx, config=dataclasses.replace(cfg, **defaults))
+
+
+def jitted_update(stage: Stage, ctx: StageContext, devices: tuple):
+    """The jitted update of `stage` in `ctx` on `devices`: one per stage, context (up to its
+    LOOP_FIELDS) and devices in a process, so that runs of the same stage and config (seeds,
+    experiments, budgets) reuse its compilation."""
+    return _jitted_update(stage, update_context(ctx), devices)
+
+
 @functools.lru_cache(maxsize=32)
 def _jitted_update(stage: Stage, ctx: StageContext, devices: tuple):
-    """One jitted update per (stage, context, devices) in a process, so that runs of the same
-    stage and config (seeds, experiments) reuse its compilation. Keyed by the Stage itself, not
-    its name: a Stage with another loss or prepare under the same name gets its own update."""
+    # keyed by the Stage itself, not its name: a Stage with another loss or prepare under the same
+    # name gets its own update
     update_fn, _ = make_update(stage, ctx)
     return DataParallel(list(devices)).jit(update_fn, donate_argnums=(0,))
 
@@ -304,7 +323,7 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         step0 = int(step0 or 0)
         rd.truncate_metrics(step0 if step0 else None, stage_name)
         state = dp.replicate(state)
-        update = _jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
+        update = jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
         batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
                             questions=scfg.questions)
         validating = _validates(stage, scfg)
