@@ -15,8 +15,8 @@ VARIANTS = {"MIND (BC+A2C)": (), "MIND (BC+A2C) -r_p": ("use_progressive",), "MI
             "MIND (BC+A2C) -r_p -r_m": ("use_progressive", "use_planned")}
 
 
-def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -> dict:
-    exp = Experiment(out, budget(budget_name), data, quiet, workers)
+def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None) -> dict:
+    exp = Experiment(out, budget(budget_name), data, quiet, workers, pretrain)
     exp.pretrain()
     rows = {"MIND (BC)": [], **{k: [] for k in VARIANTS}}
     for seed in exp.budget.seeds:

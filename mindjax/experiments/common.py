@@ -6,6 +6,8 @@ Every experiment writes one folder:
     OUT/data/                 the dataset (or --data DIR is used as it is)
     OUT/pretrain/             perception, vae, imagery, qa (the MIND module and the answerer),
                               trained once on the train split and shared by every navigator
+                              (with --pretrain RUN: RUN's are used instead, read only, and
+                              OUT/pretrain/ holds only the oracle's evaluation)
     OUT/<variant>-s<seed>/    navigator runs (bc, then a2c / reinforce), `--from pretrain`
     OUT/results.json          every number the report shows
     OUT/report.md, *.png      the table, the claims, the pictures
@@ -51,6 +53,8 @@ BUDGETS = {
                     {"perception": 2, "vae": 2, "imagery": 2, "qa": 2, "bc": 2, "a2c": 2, "reinforce": 2},
                     {**_SHARED, "bc.window": 8, "a2c.max_actions": 8, "reinforce.max_actions": 8,
                      **{f"{s}.batch_size": 4 for s in ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")},
+                     # every update's metrics in metrics.jsonl (the suite reads them)
+                     **{f"{s}.log_every": 1 for s in ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")},
                      "imagery.window": 8,
                      # two updates read far fewer frames than the split's paths hold: render them instead
                      "bc.cache": False, "imagery.cache": False},
@@ -83,24 +87,33 @@ class Experiment:
     """One experiment folder: the dataset, the shared pretraining run, navigator runs, results."""
 
     def __init__(self, out: str, budget: Budget, data: Optional[str] = None, quiet: bool = False,
-                 workers: int = 2):
+                 workers: int = 2, pretrain: Optional[str] = None):
         from mindjax.rundir import fresh_run_dir
 
         self.out = os.path.abspath(out)
         self.budget = budget
         self.quiet = quiet
         self.t0 = time.monotonic()
+        # a finished pretraining run of another experiment (or `mindjax train`) to share, read only
+        self.pretrain_from = os.path.abspath(pretrain) if pretrain else None
+        if self.pretrain_from:
+            _check_pretrain_run(self.pretrain_from)
         meta = os.path.join(self.out, "experiment.json")
+        record = {"budget": budget.name, "data": os.path.abspath(data) if data else None,
+                  "pretrain": self.pretrain_from}
         if os.path.isfile(meta):  # the same experiment started again: continue it
             with open(meta) as f:
                 saved = json.load(f)
-            if saved["budget"] != budget.name or saved.get("data") != (os.path.abspath(data) if data else None):
-                raise ValueError(f"{self.out!r} holds an experiment with budget {saved['budget']!r} and data "
-                                 f"{saved.get('data')!r}; use another --out")
+            saved.setdefault("pretrain", None)
+            if saved != record:
+                raise ValueError(f"{self.out!r} holds an experiment with budget {saved['budget']!r}, data "
+                                 f"{saved['data']!r} and pretraining {saved['pretrain'] or 'its own'!r}; "
+                                 f"this start asks for {budget.name!r}, {record['data']!r} and "
+                                 f"{record['pretrain'] or 'its own'!r}: use another --out")
         else:
             fresh_run_dir(self.out, explicit=True)
             with open(meta, "w") as f:
-                json.dump({"budget": budget.name, "data": os.path.abspath(data) if data else None}, f)
+                json.dump(record, f)
         self.data = os.path.abspath(data) if data else self._generate(workers)
         from mindjax.data import load_dataset
 
@@ -126,6 +139,9 @@ class Experiment:
         return load_config(variant, size=self.budget.size, overrides={**self.budget.overrides, **(extra or {})})
 
     def run(self, name: str) -> str:
+        """The run folder of `name`: OUT/name, or the --pretrain run for "pretrain"."""
+        if name == "pretrain" and self.pretrain_from:
+            return self.pretrain_from
         return os.path.join(self.out, name)
 
     def train(self, name: str, variant: str, stages: Sequence[str], seed: int = 0, extra: Optional[dict] = None,
@@ -142,6 +158,8 @@ class Experiment:
         return path
 
     def pretrain(self) -> str:
+        if self.pretrain_from:
+            return self.pretrain_from
         return self.train("pretrain", "mind", PRETRAIN_STAGES, seed=0, init_from=None)
 
     def evaluate(self, name: str, nav_stage: Optional[str] = None, driver: str = "agent", seed: int = 0) -> dict:
@@ -150,7 +168,9 @@ class Experiment:
         from mindjax.eval.evaluate import evaluate, load_agent, write_eval
 
         tag = f"{nav_stage or 'last'}-{driver}"
-        cache = os.path.join(self.run(name), f"eval-{tag}.json")
+        written = os.path.join(self.out, name)  # never into a --pretrain run: it is read only
+        os.makedirs(written, exist_ok=True)
+        cache = os.path.join(written, f"eval-{tag}.json")
         if os.path.isfile(cache):
             with open(cache) as f:
                 return json.load(f)
@@ -159,7 +179,7 @@ class Experiment:
         res = evaluate(agent, params, self.ds, "test", max_actions=b.eval_max_actions, batch_size=b.eval_batch,
                        driver=driver, limit=b.eval_limit, seed=seed)
         res.update(run=self.run(name), nav_stage=info["nav_stage"], variant=info["variant"])
-        write_eval(self.run(name), res)
+        write_eval(written, res)
         with open(cache + ".tmp", "w") as f:
             json.dump(res["aggregate"], f)
         os.replace(cache + ".tmp", cache)
@@ -174,6 +194,19 @@ class Experiment:
 
     def wall(self) -> float:
         return time.monotonic() - self.t0
+
+
+def _check_pretrain_run(path: str) -> None:
+    """--pretrain: a run folder where every pretraining stage has finished."""
+    from mindjax.train.runs import RunDir
+
+    if not os.path.isfile(os.path.join(path, "summary.json")):
+        raise ValueError(f"--pretrain {path!r}: not a run folder with finished stages (no summary.json)")
+    done = RunDir(path, {}, True).read_summary()
+    missing = [s for s in PRETRAIN_STAGES if s not in done]
+    if missing:
+        raise ValueError(f"--pretrain {path!r}: the stage(s) {missing} have not finished there "
+                         f"(`mindjax train {missing[0]} --data DIR --run {path}`)")
 
 
 def _json_default(x):
@@ -253,6 +286,9 @@ def cli(description: str, argv=None):
                     help="smoke (tests, minutes) | cpu (default, a few hours on 2 cores) | full (the paper's scale)")
     ap.add_argument("--out", default=None, help="experiment folder (default: a fresh runs/<experiment>-<budget>[-N])")
     ap.add_argument("--data", default=None, help="use this dataset instead of generating the budget's preset")
+    ap.add_argument("--pretrain", default=None, metavar="RUN",
+                    help="use RUN's finished perception, vae, imagery and qa (e.g. another experiment's "
+                         "OUT/pretrain) instead of pretraining; RUN is only read")
     ap.add_argument("--workers", type=int, default=2, help="processes for dataset generation")
     ap.add_argument("--quiet", action="store_true")
     return ap.parse_args(argv)
@@ -265,7 +301,7 @@ def main(name: str, run, description: str, argv=None) -> dict:
 
     args = cli(description, argv)
     out = args.out or fresh_run_dir(os.path.join("runs", f"{name}-{args.budget}"), explicit=False)
-    res = run(out, args.budget, args.data, args.quiet, args.workers)
+    res = run(out, args.budget, args.data, args.quiet, args.workers, pretrain=args.pretrain)
     out = os.path.abspath(out)
     print(json.dumps({"out": out, "report": os.path.join(out, "report.md"),
                       "claims": [[c["claim"], c["verdict"]] for c in res["claims"]]}, indent=1))

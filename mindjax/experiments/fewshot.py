@@ -17,11 +17,11 @@ from mindjax.experiments.common import (
 METHODS = {"PACMAN (BC+A2C)": "pacman", "MIND (BC+A2C)": "mind"}
 
 
-def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -> dict:
+def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None) -> dict:
     from mindjax.train.runs import RunDir
     from mindjax.viz import plot_fewshot, plot_learning_curves
 
-    exp = Experiment(out, budget(budget_name), data, quiet, workers)
+    exp = Experiment(out, budget(budget_name), data, quiet, workers, pretrain)
     exp.pretrain()
     available = len(exp.ds["val"])
     sizes = [n for n in exp.budget.fewshot_sizes if n <= available]

@@ -22,8 +22,8 @@ from mindjax.experiments.common import (
 LEVELS_CLAIMED = ("T-10", "T-30")
 
 
-def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2) -> dict:
-    exp = Experiment(out, budget(budget_name), data, quiet, workers)
+def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None) -> dict:
+    exp = Experiment(out, budget(budget_name), data, quiet, workers, pretrain)
     exp.pretrain()
     rows = {k: [] for k in ("Blindfold", "PACMAN (BC)", "PACMAN (BC+REINFORCE)", "PACMAN (BC+A2C)", "MIND (BC)",
                             "MIND (BC+A2C)", "forward-only", "random", "oracle navigation (expert + QA)")}
