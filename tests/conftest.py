@@ -101,16 +101,34 @@ def mind_run(tmp_path_factory, tiny):
 
 # ----------------------------------------------------------------------------- xdist scheduling
 
+# the first to be handed out: the longest chain (the dataset, the fixture run, then the smoke runs
+# that read it: tests/test_experiments.py, tests/test_eval_cli.py)
+_FIRST_GROUP = "smoke-runs"
+
+
+def _order(item):
+    """0: the smoke runs; 1: tests of no shared fixture; 2: of the dataset; 3: of the fixture run."""
+    marker = item.get_closest_marker("xdist_group")
+    if marker is not None and marker.args and marker.args[0] == _FIRST_GROUP:
+        return 0
+    names = set(item.fixturenames)
+    return 3 if "mind_run" in names else 2 if names & {"tiny", "ds"} else 1
+
+
 def pytest_collection_modifyitems(config, items):
     """The tests of a module with a module-scoped fixture run on one xdist worker (pyproject's
     `--dist loadgroup`): the fixture is then built, and its functions compiled, once, and two
     workers never compile the same program at the same time. Every other test is handed to
-    whichever worker is free."""
+    whichever worker is free, in this order (pyproject's --no-loadscope-reorder keeps it): the
+    worker that takes the smoke runs first builds the dataset and the fixture run, while the other
+    runs the tests that need neither, then those of the dataset; the fixture run's readers come
+    last, when it is built, so that no worker waits for it."""
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         defs = info.name2fixturedefs.values() if info is not None else ()
         if any(d[-1].scope == "module" for d in defs if d):
             item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::", 1)[0]))
+    items.sort(key=_order)  # stable: in file order within each class
 
 
 # ----------------------------------------------------------------------------- crashed workers

@@ -1,8 +1,6 @@
 """The evaluation loop: the expert navigator (d_T near 0, stop 100%, QA accuracy equal to the QA
-model's on the expert's final frames), a random navigator, and the `mindjax eval` command."""
-
-import json
-import os
+model's on the expert's final frames) and a random navigator (the `mindjax eval` command:
+tests/test_eval_cli.py)."""
 
 import jax
 import jax.numpy as jnp
@@ -87,52 +85,3 @@ def test_random_navigator(setup):
         assert all(np.isfinite(e[k]) for k in METRIC_NAMES)
         assert e["episode_length"] <= 20
         assert (e["stop"] == 1.0) == (e["episode_length"] < 20) or e["stop"] == 1.0
-
-
-def test_eval_cli_writes_json_and_markdown(tiny, tmp_path, capsys):
-    from mindjax.cli import main
-    from mindjax.data.questions import QUESTION_TYPES
-    from mindjax.eval.evaluate import chance_accuracy
-    from mindjax.train.loop import run_stage
-
-    run = str(tmp_path / "run")
-    ov = {"agent.size": "small", **{f"{s}.batch_size": 4 for s in ("qa", "bc")}, "bc.window": 8}
-    cfg = load_config("pacman", overrides=ov)
-    for stage in ("perception", "qa"):
-        run_stage(stage, tiny, run, cfg, steps=1, quiet=True)
-    # oracle navigation needs no navigation stage: the answerer behind the expert, per question type
-    common = ["--limit", "4", "--max-actions", "8", "--batch-size", "4", "--quiet"]
-    capsys.readouterr()
-    assert main(["eval", "--run", run, "--driver", "expert"] + common) == 0
-    printed = json.loads(capsys.readouterr().out)  # stdout is one JSON object, nothing else
-    assert {"json", "all", "by_type"} <= set(printed)
-    with open(printed["json"]) as f:
-        oracle = json.load(f)
-    assert os.path.basename(printed["json"]) == "test-no-navigator-expert.json"
-    assert oracle["nav_stage"] is None and oracle["untrained"] == ["question", "navigator"]
-    assert set(oracle["by_type"]) == set(oracle["aggregate"]) == {"T-10", "T-30", "T-50", "all"}
-    chance = chance_accuracy(load_dataset(tiny))
-    for level, per_type in oracle["by_type"].items():
-        assert set(per_type) == set(QUESTION_TYPES)
-        assert sum(v["n"] for v in per_type.values()) == oracle["aggregate"][level]["n"]
-        for t, v in per_type.items():
-            assert v["chance"] == chance[t]
-            mine = [e["accuracy"] for e in oracle["episodes"] if e["valid"] and e["type"] == t
-                    and (level == "all" or e["level"] == level)]
-            assert v["n"] == len(mine) and (v["accuracy"] == (np.mean(mine) if mine else None))
-    assert "per question type" in open(printed["json"][:-5] + ".md").read()
-    # an agent driver still needs a navigator
-    assert main(["eval", "--run", run] + common) == 2
-    assert "train bc first" in capsys.readouterr().err
-    run_stage("bc", tiny, run, cfg, steps=1, quiet=True)
-    args = ["eval", "--run", run] + common
-    assert main(args) == 0
-    assert main(args) == 0  # a second evaluation is written beside the first, never over it
-    files = sorted(os.listdir(os.path.join(run, "eval")))
-    assert files == ["test-bc-agent-2.json", "test-bc-agent-2.md", "test-bc-agent.json", "test-bc-agent.md",
-                     "test-no-navigator-expert.json", "test-no-navigator-expert.md"]
-    with open(os.path.join(run, "eval", "test-bc-agent.json")) as f:
-        res = json.load(f)
-    assert res["variant"] == "pacman" and res["nav_stage"] == "bc" and res["max_actions"] == 8
-    assert "| T-10 |" in open(os.path.join(run, "eval", "test-bc-agent.md")).read()
-    assert main(["eval", "--run", str(tmp_path / "nope")]) == 2

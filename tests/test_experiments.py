@@ -1,12 +1,19 @@
 """Each experiment's smallest budget (`--budget smoke`) end to end: runs, results.json, a report
-with one line per claim, and the pictures; a second start continues the finished experiment."""
+with one line per claim, and the pictures; a second start continues the finished experiment.
+
+The experiments share the suite's fixture run as their pretraining (`pretrain=`, the CLI's
+--pretrain: its perception, vae, imagery and qa are read, never written) and run one after the
+other on one worker, so that ablation and fewshot reuse the navigator programs table1 compiled."""
 
 import json
+import math
 import os
 
 import pytest
 
 from mindjax.experiments import ablation, fewshot, table1
+
+pytestmark = pytest.mark.xdist_group("smoke-runs")  # with tests/test_eval_cli.py
 
 # every verdict `mindjax.experiments.common.compare` can give
 VERDICTS = {"supported", "weakly supported (within one std)", "not supported", "not supported (within one std)",
@@ -24,14 +31,55 @@ def _trained_state(out):
     return got
 
 
+def _a2c_records(out, pattern):
+    """The a2c stage's metrics (every update: the smoke budget logs each) of the runs named
+    pattern.format(seed) over the budget's seeds."""
+    from mindjax.experiments.common import budget
+    from mindjax.train.runs import RunDir
+
+    recs = []
+    for seed in budget("smoke").seeds:
+        got = RunDir(os.path.join(out, pattern.format(seed)), {}, True).read_metrics("a2c")
+        assert len(got) == budget("smoke").steps["a2c"], (pattern, seed)
+        recs += got
+    for r in recs:
+        assert all(math.isfinite(r[k]) for k in ("loss", "return", "r_p", "r_m", "r_f")), r
+        assert r["return"] == pytest.approx(r["r_p"] + r["r_m"] + r["r_f"], abs=1e-5)
+    return recs
+
+
+def _table1_runs(out):
+    # pacman has no imagination: no planned reward, while its progress reward pays
+    pac = _a2c_records(out, "pacman-s{}")
+    assert all(r["r_m"] == 0.0 for r in pac) and any(r["r_p"] != 0.0 for r in pac)
+    assert any(r["r_m"] != 0.0 for r in _a2c_records(out, "mind-s{}"))  # mind's is on
+
+
+def _ablation_runs(out):
+    # each switch turns its reward off and nothing else
+    no_rp = _a2c_records(out, "mind-a2c-no_progressive-s{}")
+    assert all(r["r_p"] == 0.0 for r in no_rp) and any(r["r_m"] != 0.0 for r in no_rp)
+    assert any(r["d_delta"] != 0.0 for r in no_rp)  # the agent moved: r_p would not have been 0
+    no_rm = _a2c_records(out, "mind-a2c-no_planned-s{}")
+    assert all(r["r_m"] == 0.0 for r in no_rm) and any(r["r_p"] != 0.0 for r in no_rm)
+    neither = _a2c_records(out, "mind-a2c-no_progressive-no_planned-s{}")
+    assert all(r["r_p"] == 0.0 and r["r_m"] == 0.0 for r in neither)
+    full = _a2c_records(out, "mind-a2c-full-s{}")
+    assert any(r["r_p"] != 0.0 for r in full) and any(r["r_m"] != 0.0 for r in full)
+
+
+CHECK_RUNS = {table1: _table1_runs, ablation: _ablation_runs, fewshot: lambda out: None}
+
+
 @pytest.mark.parametrize("module, n_rows, pictures", [
     (table1, 9, ()),
     (ablation, 5, ("ablation.png",)),
     (fewshot, 0, ("fewshot_accuracy.png", "fewshot_d_delta.png", "learning_curves.png")),
 ])
-def test_experiment_smoke(module, n_rows, pictures, tiny, tmp_path):
+def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
     out = str(tmp_path / module.__name__.rsplit(".", 1)[1])
-    res = module.run(out, "smoke", data=tiny, quiet=True)
+    shared = _trained_state(mind_run)
+    res = module.run(out, "smoke", data=tiny, quiet=True, pretrain=mind_run)
     with open(os.path.join(out, "results.json")) as f:
         saved = json.load(f)
     assert saved["budget"] == "smoke" and saved["claims"]
@@ -48,12 +96,30 @@ def test_experiment_smoke(module, n_rows, pictures, tiny, tmp_path):
         assert saved["sizes"] == [8, 16]
     for p in pictures:
         assert os.path.getsize(os.path.join(out, p)) > 1000
+    CHECK_RUNS[module](out)
     # started again, the finished experiment is read back, not retrained or overwritten
     trained = _trained_state(out)
     assert len(trained) >= 2
-    again = module.run(out, "smoke", data=tiny, quiet=True)
+    again = module.run(out, "smoke", data=tiny, quiet=True, pretrain=mind_run)
     assert [c["verdict"] for c in again["claims"]] == [c["verdict"] for c in res["claims"]]
     assert _trained_state(out) == trained  # no stage ran again: no summary or metrics line was written
     with pytest.raises(ValueError, match="budget"):
-        module.run(out, "cpu", data=tiny, quiet=True)
+        module.run(out, "cpu", data=tiny, quiet=True, pretrain=mind_run)
+    with pytest.raises(ValueError, match="pretraining"):  # started again with its own pretraining
+        module.run(out, "smoke", data=tiny, quiet=True)
     assert _trained_state(out) == trained
+    assert _trained_state(mind_run) == shared  # the shared pretraining run was only read
+
+
+def test_a_pretrain_run_without_every_pretraining_stage_is_refused_naming_it(tiny, tmp_path):
+    from mindjax.experiments.common import Experiment, budget
+
+    run = tmp_path / "half"
+    run.mkdir()
+    (run / "summary.json").write_text(json.dumps({s: {"steps": 2} for s in ("perception", "vae", "qa")}))
+    out = tmp_path / "exp"
+    with pytest.raises(ValueError, match=r"--pretrain .*\['imagery'\] have not finished"):
+        Experiment(str(out), budget("smoke"), tiny, quiet=True, pretrain=str(run))
+    with pytest.raises(ValueError, match="no summary.json"):
+        Experiment(str(out), budget("smoke"), tiny, quiet=True, pretrain=str(tmp_path))
+    assert not out.exists()  # refused before anything was written
