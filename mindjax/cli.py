@@ -21,7 +21,8 @@
         EQA metrics at T-10/30/50 as JSON and a Markdown table, in RUN_DIR/eval/.
 
     mindjax viz episode --run RUN_DIR --question ID [--split test] [--level T-10] [--compare RUN_DIR]
-        mental images beside the real frames, a GIF with the imagined subgoal inset, top-down paths.
+        mental images between the real frames and the real frames k actions later that they imagine,
+        a GIF with the imagined subgoal inset, top-down paths.
 
     mindjax quickstart [--out DIR]
         the whole pipeline on the tiny preset: data, every stage, evaluation and a report.
@@ -201,13 +202,9 @@ def cmd_eval(args) -> int:
 
 def _eval_imagery(args, agent, params, data) -> int:
     from mindjax.data import load_dataset
-    from mindjax.eval.imagery import imagery_metrics, write_imagery_eval
-    from mindjax.train.config import ImageryStageConfig
+    from mindjax.eval.imagery import imagery_metrics, trained_ahead, write_imagery_eval
 
-    ahead = args.ahead
-    if ahead is None:  # the k the run's imagery stage trained for
-        path = os.path.join(args.run, "config-imagery.json")
-        ahead = json.load(open(path))["config"]["ahead"] if os.path.isfile(path) else ImageryStageConfig().ahead
+    ahead = trained_ahead(args.run) if args.ahead is None else args.ahead  # default: the k it trained for
     result = imagery_metrics(agent, params, load_dataset(data), split=args.split, ahead=int(ahead),
                              questions=args.questions, progress=not args.quiet)
     result.update(run=os.path.abspath(args.run), variant=agent.config.variant)

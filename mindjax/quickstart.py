@@ -114,7 +114,7 @@ def _pictures(out, ds, runs) -> dict:
     ep = episode_pictures(runs["mind"], q, out, data=ds.path, split="test", level=0,
                           others={"PACMAN (reinforce)": runs["pacman"]}, max_actions=EVAL_MAX_ACTIONS)
     pics.update(mental_grid=ep["files"]["mental_images"], mental_gif=ep["files"]["gif"], topdown=ep["files"]["topdown"],
-                question=f"{ep['question']} (answer: {ep['answer']})")
+                question=f"{ep['question']} (answer: {ep['answer']})", ahead=ep["ahead"])
     return pics
 
 
@@ -146,8 +146,10 @@ def _write_report(out, results, pics, timings):
         by_type_markdown(results[ORACLE]["by_type"]), "",
         "## Learning curves", "", f"![mind]({rel(pics['curves_mind'])})", f"![pacman]({rel(pics['curves_pacman'])})", "",
         "## What MIND imagines", "", f"Question: {pics['question']}", "",
-        "Top: the frames the agent saw at its planner steps; bottom: the decoded mental image of the code",
-        "the imagery model predicts for the action chosen there.", "",
+        "Top: the frames the agent saw at its planner steps; middle: the decoded mental image of the code",
+        f"the imagery model predicts {pics['ahead']} actions on, after the action chosen there; bottom: the frame",
+        f"the agent really saw {pics['ahead']} actions later (white: the episode had ended). An imagination that",
+        "predicts looks like the bottom row, not like the top one.", "",
         f"![mental images]({rel(pics['mental_grid'])})", "", f"![episode]({rel(pics['mental_gif'])})", "",
         "## Paths", "", f"![top-down]({rel(pics['topdown'])})", "",
         "## Time (s)", "", "| part | s |", "|---|---|", *[f"| {k} | {v:.1f} |" for k, v in timings.items()], "",

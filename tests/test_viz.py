@@ -4,7 +4,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from mindjax.viz import (episode_gif_with_inset, mental_image_grid, plot_episode_paths, plot_fewshot,
+from mindjax.viz import (episode_gif_with_inset, future_frames, mental_image_grid, plot_episode_paths, plot_fewshot,
                          plot_learning_curves, plot_topdown, to_uint8)
 from mindjax.viz.mental import BAND_H, LABEL_W, SEP
 
@@ -36,6 +36,29 @@ def test_grid_keeps_frames_exact(tmp_path, labels):
         np.testing.assert_array_equal(img[y + h + SEP:y + 2 * h + SEP, x:x + w], _up(imag[i], s))
     if labels:
         assert (img[:bh, lw:] < 128).any() and (img[bh:bh + h, :lw] < 128).any()  # some text was drawn
+
+
+def test_grid_with_the_real_future_keeps_its_three_rows_exact(tmp_path):
+    real, imag, s, cols, k = _frames(0), _frames(1), 2, 4, 2
+    future = future_frames(real, k, T - 1)  # the last frame's step never happened: T - 1 seen
+    # future[t] is the frame seen k steps on, white past the frames seen
+    np.testing.assert_array_equal(future[:T - 1 - k], real[k:T - 1])
+    assert (future[T - 1 - k:] == 1.0).all()
+    p = mental_image_grid(str(tmp_path / "f.png"), real, imag, scale=s, max_columns=cols, future=future)
+    img = iio.imread(p)[..., :3]
+    h, w = H * s, W * s
+    group_h = BAND_H + 3 * (h + SEP)
+    assert img.shape == (2 * group_h - SEP, LABEL_W + cols * (w + SEP) - SEP, 3)  # 7 steps over 4 columns
+    for i in range(T):
+        g, c = divmod(i, cols)
+        x, y = LABEL_W + c * (w + SEP), g * group_h + BAND_H
+        for j, frames in enumerate((real, imag, future)):
+            np.testing.assert_array_equal(img[y + j * (h + SEP):y + j * (h + SEP) + h, x:x + w], _up(frames[i], s))
+    with pytest.raises(ValueError, match="row_labels: 3 rows need 3 labels"):
+        mental_image_grid(str(tmp_path / "bad.png"), real, imag, future=future, row_labels=("a", "b"))
+    with pytest.raises(ValueError, match=r"\(T, H, W, 3\)"):
+        mental_image_grid(str(tmp_path / "bad.png"), real, imag, future=future[:3])
+    assert not (tmp_path / "bad.png").exists()
 
 
 def test_grid_planned_selects_columns(tmp_path):

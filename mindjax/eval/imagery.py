@@ -98,6 +98,24 @@ def _first(split, k):
     return idx[:k] if k else idx
 
 
+def trained_ahead(run: str) -> int:
+    """k, the actions ahead the run's imagery model predicts: the `imagery.ahead` of the imagery
+    stage that trained it (in `run`, or in a run it took models from; the default if none says)."""
+    import json
+    import os
+
+    from mindjax.train.config import ImageryStageConfig
+    from mindjax.train.loop import run_roots
+    from mindjax.train.runs import RunDir
+
+    for root in run_roots([run]):
+        path = os.path.join(root, "config-imagery.json")
+        if "imagery" in RunDir(root, {}, True).read_summary() and os.path.isfile(path):
+            with open(path) as f:
+                return int(json.load(f)["config"]["ahead"])
+    return ImageryStageConfig().ahead
+
+
 def imagery_metrics(agent, params, dataset, split: str = "test", ahead: int = 5, questions: int = 100,
                     progress: bool = False) -> dict:
     """The world model's figures (module docstring) over `questions` questions of `split` (0: all)."""

@@ -1,5 +1,5 @@
-"""Pictures of one evaluated episode: what the agent saw beside what it imagined, a GIF with the
-imagined subgoal inset, and the top-down paths of several agents with the expert's (Figure 7).
+"""Pictures of one evaluated episode: what the agent saw beside what it imagined and the frame it
+really saw at the step it imagined, a GIF with the imagined subgoal inset, and the top-down paths of several agents with the expert's (Figure 7).
 
     episode_pictures(run, question, out_dir, data=None, split="test", level=0, others={"PACMAN": run2})
 """
@@ -48,7 +48,8 @@ def episode_pictures(run: str, question: int, out_dir: str, data: Optional[str] 
     """Write mental_images_q<Q>.png (MIND runs), episode_q<Q>.gif and topdown_q<Q>.png into
     out_dir; `others` maps a legend name to another run whose path is drawn on the same map."""
     from mindjax.scenes.house import generate_house
-    from mindjax.viz import episode_gif_with_inset, mental_image_grid, plot_episode_paths
+    from mindjax.eval.imagery import trained_ahead
+    from mindjax.viz import episode_gif_with_inset, future_frames, mental_image_grid, plot_episode_paths
 
     info = load_agent(run)[2]
     ds = load_dataset(data or info["data"]) if (data or info["data"]) else None
@@ -60,10 +61,15 @@ def episode_pictures(run: str, question: int, out_dir: str, data: Optional[str] 
     n = max(int(tr.n_actions), 1)
     real = tr.rgb[:n]
     files = {}
+    ahead = None
     if agent.config.uses_mind:
+        # imagined[t]: the code k actions on, after (m_t, a_t); beneath it the frame really seen then
+        ahead = trained_ahead(run)
         imagined = np.asarray(agent.mental_image(rec["params"], jnp.asarray(tr.imagined[:n])))
         files["mental_images"] = mental_image_grid(os.path.join(out_dir, f"mental_images_q{question}.png"), real,
-                                                   imagined, planned=tr.planned[:n])
+                                                   imagined, planned=tr.planned[:n],
+                                                   future=future_frames(real, ahead, n),
+                                                   row_labels=("real", "imagined", f"real t+{ahead}"))
     else:  # no imagination: the GIF's inset is the frame itself
         imagined = real
     files["gif"] = episode_gif_with_inset(os.path.join(out_dir, f"episode_q{question}.gif"), real, imagined,
@@ -83,4 +89,4 @@ def episode_pictures(run: str, question: int, out_dir: str, data: Optional[str] 
                        title=f"{split} question {question} ({SPAWN_LEVELS[level]}): {sp.text[question]}")
     files["topdown"] = p
     return {"files": files, "question": sp.text[question], "answer": sp.answer_text[question],
-            "metrics": rec["metrics"]}
+            "metrics": rec["metrics"], "ahead": ahead}

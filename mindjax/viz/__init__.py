@@ -2,8 +2,8 @@
 
 from mindjax.viz.curves import plot_fewshot, plot_learning_curves
 from mindjax.viz.frames import save_frame_strip, save_gif, to_uint8
-from mindjax.viz.mental import episode_gif_with_inset, inset_frames, mental_image_grid
+from mindjax.viz.mental import episode_gif_with_inset, future_frames, inset_frames, mental_image_grid
 from mindjax.viz.topdown import plot_episode_paths, plot_topdown
 
-__all__ = ["episode_gif_with_inset", "inset_frames", "mental_image_grid", "plot_episode_paths", "plot_fewshot",
+__all__ = ["episode_gif_with_inset", "future_frames", "inset_frames", "mental_image_grid", "plot_episode_paths", "plot_fewshot",
            "plot_learning_curves", "plot_topdown", "save_frame_strip", "save_gif", "to_uint8"]

@@ -58,39 +58,56 @@ def shown_steps(t: int, planned=None) -> np.ndarray:
 
 
 def mental_image_grid(path: str, real, imagined, planned=None, titles=None, scale: int = 2,
-                      max_columns: int = 12, labels: bool = True, row_labels=("real", "imagined")) -> str:
-    """Write a PNG grid: per shown step a column with the real frame above the imagined one.
+                      max_columns: int = 12, labels: bool = True, row_labels=None, future=None) -> str:
+    """Write a PNG grid: per shown step a column with the real frame above the imagined one, and,
+    with `future`, the real frame the imagination targets beneath them.
 
     real, imagined: (T, H, W, 3) float in [0, 1] (imagined[t] is the mental image decoded at step t,
-    the agent's imagined next subgoal); planned: optional (T,) bool, show only planner steps (all if
-    none is set); titles: optional length-T strings above the columns (default: the step index).
-    Steps wrap onto several row pairs of at most `max_columns` columns. With frames upscaled to
-    (h, w) = (H*scale, W*scale) and L = LABEL_W, B = BAND_H if `labels` else 0, the frame of the
-    c-th column of row pair r sits at x = L + c*(w+SEP), y = r*(B + 2h + 2*SEP) + B (real) and
-    y + h + SEP (imagined). Returns `path`.
+    the agent's imagined subgoal); future: optional (T, H, W, 3), future[t] the frame the agent
+    really saw at the step imagined[t] predicts (white where the episode ended before it);
+    planned: optional (T,) bool, show only planner steps (all if none is set); titles: optional
+    length-T strings above the columns (default: the step index); row_labels: one per row (default
+    "real", "imagined", "real future"). Steps wrap onto several row groups of at most `max_columns`
+    columns. With frames upscaled to (h, w) = (H*scale, W*scale), R rows (2, or 3 with `future`),
+    L = LABEL_W and B = BAND_H if `labels` else 0, the frame of row j of the c-th column of row group
+    g sits at x = L + c*(w+SEP), y = g*(B + R*h + R*SEP) + B + j*(h+SEP). Returns `path`.
     """
     real, imagined = _check_pair(real, imagined)
+    rows = [real, imagined]
+    if future is not None:
+        rows.append(_check_pair(real, future)[1])
+    row_labels = tuple(row_labels or ("real", "imagined", "real future")[:len(rows)])
+    if len(row_labels) != len(rows):
+        raise ValueError(f"row_labels: {len(rows)} rows need {len(rows)} labels (got {len(row_labels)})")
     idx = shown_steps(real.shape[0], planned)
-    real, imagined = _upscale(real[idx], scale), _upscale(imagined[idx], scale)
-    n, h, w, _ = real.shape
-    cols, pairs = min(n, max_columns), -(-n // max_columns)
+    rows = [_upscale(x[idx], scale) for x in rows]
+    n, h, w, _ = rows[0].shape
+    cols, groups = min(n, max_columns), -(-n // max_columns)
     lw, bh = (LABEL_W, BAND_H) if labels else (0, 0)
-    pair_h = bh + 2 * h + 2 * SEP
-    grid = np.full((pairs * pair_h - SEP, lw + cols * (w + SEP) - SEP, 3), 255, np.uint8)
+    group_h = bh + len(rows) * (h + SEP)
+    grid = np.full((groups * group_h - SEP, lw + cols * (w + SEP) - SEP, 3), 255, np.uint8)
     for i in range(n):
-        r, c = divmod(i, max_columns)
-        x, y = lw + c * (w + SEP), r * pair_h + bh
-        grid[y:y + h, x:x + w] = real[i]
-        grid[y + h + SEP:y + 2 * h + SEP, x:x + w] = imagined[i]
+        g, c = divmod(i, max_columns)
+        x, y = lw + c * (w + SEP), g * group_h + bh
+        for j, frames in enumerate(rows):
+            grid[y + j * (h + SEP):y + j * (h + SEP) + h, x:x + w] = frames[i]
         if labels:
             _paste_text(grid, str(titles[idx[i]]) if titles is not None else str(idx[i]), y - bh, x, bh, w)
     if labels:
-        for r in range(pairs):
-            y = r * pair_h + bh
-            _paste_text(grid, row_labels[0], y, 0, h, lw - 2)
-            _paste_text(grid, row_labels[1], y + h + SEP, 0, h, lw - 2)
+        for g in range(groups):
+            for j, label in enumerate(row_labels):
+                _paste_text(grid, label, g * group_h + bh + j * (h + SEP), 0, h, lw - 2)
     _write(path, grid)
     return path
+
+
+def future_frames(frames, ahead: int, n: int) -> np.ndarray:
+    """(T, H, W, 3): out[t] = frames[t + ahead] where t + ahead < n (the frames seen), else white."""
+    frames = np.asarray(frames)
+    out = np.ones_like(frames) if frames.dtype.kind == "f" else np.full_like(frames, 255)
+    if ahead < n:
+        out[:n - ahead] = frames[ahead:n]
+    return out
 
 
 def inset_frames(real, imagined, scale: int = 3, inset_fraction: float = 0.4, actions=None) -> np.ndarray:
