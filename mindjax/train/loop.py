@@ -220,10 +220,12 @@ def frozen_params(stage: Stage, cfg: TrainConfig, camera, run_path: str, init_fr
 
 # ----------------------------------------------------------------------------- the loop
 
-# the stage-config fields only this loop reads (how long, how often, which questions, whether
-# frozen inputs are cached): the update of a stage must not depend on them, so that runs that differ
-# only there (the budgets, the few-shot sizes and splits) share one compiled update
-LOOP_FIELDS = ("steps", "log_every", "checkpoint_every", "split", "questions", "cache", "val_every", "patience")
+# the stage-config fields only this loop reads (how long, how often, which questions): the update of
+# a stage must not depend on them, so that runs that differ only there (the budgets, the few-shot
+# sizes and splits) share one compiled update. Not `cache` nor `val_every`: they change what the
+# update is handed (cached rows in the batch, the early-stopping record in the state), so each
+# setting is a program of its own
+LOOP_FIELDS = ("steps", "log_every", "checkpoint_every", "split", "questions", "patience")
 
 
 def update_context(ctx: StageContext) -> StageContext:

@@ -8,7 +8,7 @@ A stage says which models it trains and which frozen ones it reads, and gives tw
 
 plus `init_extra` / `after_update` for state carried between updates (the BC curriculum, the
 REINFORCE baseline). None of them may read the stage config's loop fields (steps, cadences, split,
-questions, cache: mindjax.train.loop.LOOP_FIELDS): runs differing only there share one update. `loss` is called with key=None for validation (no dropout). `make_update` turns a stage into `update(state, frozen, batch) ->
+questions: mindjax.train.loop.LOOP_FIELDS): runs differing only there share one update. `loss` is called with key=None for validation (no dropout). `make_update` turns a stage into `update(state, frozen, batch) ->
 (state, metrics)`, jitted by the caller: prepare, value_and_grad(loss), clip, Adam, after_update.
 The update's randomness is `fold_in(state.key, state.step)`, so an update depends only on the
 state and the batch: a resumed run replays the same updates bit for bit.
