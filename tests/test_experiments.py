@@ -31,6 +31,13 @@ def _trained_state(out):
     return got
 
 
+def _files(root):
+    """Every file under root, with its size and modification time."""
+    return {os.path.relpath(os.path.join(d, f), root): (os.path.getsize(os.path.join(d, f)),
+                                                        os.path.getmtime(os.path.join(d, f)))
+            for d, _, files in os.walk(root) for f in files}
+
+
 def _a2c_records(out, pattern):
     """The a2c stage's metrics (every update: the smoke budget logs each) of the runs named
     pattern.format(seed) over the budget's seeds."""
@@ -78,7 +85,7 @@ CHECK_RUNS = {table1: _table1_runs, ablation: _ablation_runs, fewshot: lambda ou
 ])
 def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
     out = str(tmp_path / module.__name__.rsplit(".", 1)[1])
-    shared = _trained_state(mind_run)
+    shared = _files(mind_run)
     res = module.run(out, "smoke", data=tiny, quiet=True, pretrain=mind_run)
     with open(os.path.join(out, "results.json")) as f:
         saved = json.load(f)
@@ -108,7 +115,7 @@ def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
     with pytest.raises(ValueError, match="pretraining"):  # started again with its own pretraining
         module.run(out, "smoke", data=tiny, quiet=True)
     assert _trained_state(out) == trained
-    assert _trained_state(mind_run) == shared  # the shared pretraining run was only read
+    assert _files(mind_run) == shared  # the shared pretraining run was only read: no file added or changed
 
 
 def test_a_pretrain_run_without_every_pretraining_stage_is_refused_naming_it(tiny, tmp_path):
