@@ -93,7 +93,7 @@ def test_imagery_predicts_held_out_codes_better_than_copying_the_present(learned
 def test_bc_beats_the_action_prior_on_held_out_paths(learned):
     ds, cfg, agent, camera, params = learned
     L = int(ds.config.max_actions)
-    ctx = StageContext(agent, dataclasses.replace(cfg.bc, window=L, cache=False), camera, path_length=L)
+    ctx = StageContext(agent, dataclasses.replace(cfg.bc, window=L, spawn="level", cache=False), camera, path_length=L)
 
     @jax.jit
     def accuracy(p, batch):  # teacher-forced, over whole paths (the window starts at the first action)

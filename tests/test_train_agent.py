@@ -19,6 +19,7 @@ from mindjax.train.stage import StageContext, render_poses
 from mindjax.sim import CameraConfig
 
 import train_helpers as th
+from mindjax.models.navigator import STOP
 
 T, B = 12, 3
 
@@ -34,7 +35,8 @@ def _act_scan(agent, greedy=False):
             p = out.policy
             return carry, dict(features=out.features, minds=out.mind, codes=out.code, actions=out.action,
                                planned=p.planned, forced=p.forced, planner_logits=p.planner_logits,
-                               controller_logits=p.controller_logits, values=p.value)
+                               controller_logits=p.controller_logits, values=p.value,
+                               planner_log_prob=p.planner_log_prob, controller_log_prob=p.controller_log_prob)
 
         xs = (jax.random.split(key, rgb.shape[0]), rgb, forced)
         return jax.lax.scan(body, agent.initial_carry(rgb.shape[1:2]), xs)[1]
@@ -65,11 +67,54 @@ def test_replay_reproduces_a_sampled_rollout(mind_agent):
     tol = dict(rtol=1e-5, atol=1e-5)
     np.testing.assert_allclose(rep.planner_logits, rec["planner_logits"], **tol)
     np.testing.assert_allclose(rep.controller_logits, rec["controller_logits"], **tol)
-    np.testing.assert_allclose(rep.values, rec["values"], **tol)
+    np.testing.assert_allclose(rep.value, rec["values"], **tol)
+    # the log-probs the a2c and reinforce losses take are the rollout's own, at every step
+    np.testing.assert_allclose(rep.planner_log_prob, rec["planner_log_prob"], **tol)
+    np.testing.assert_allclose(rep.controller_log_prob, rec["controller_log_prob"], **tol)
+    np.testing.assert_array_equal(rep.planned, planned)
+    np.testing.assert_array_equal(rep.forced, rec["forced"])
+    assert (np.asarray(rec["controller_log_prob"]) != 0).any()
     # the planner read the imagery state after (m_0, a_0) .. (m_{t-1}, a_{t-1}): what bc recomputes
     minds = imagery_states(agent.imagery, params["imagery"], rec["codes"], rec["actions"])
     np.testing.assert_allclose(minds, rec["minds"], **tol)
     assert np.abs(rec["minds"][1:]).max() > 0
+
+
+def _expert_plan_reference(actions, max_repeats):
+    """Where the planner chooses along an expert's actions (T, B), in plain Python: the first step,
+    after a stop, after max_repeats repeats (all forced), and wherever the action changes."""
+    plan, forced = np.zeros(actions.shape, bool), np.zeros(actions.shape, bool)
+    for b in range(actions.shape[1]):
+        prev, reps = None, 0
+        for t, a in enumerate(actions[:, b]):
+            forced[t, b] = prev is None or prev == STOP or reps >= max_repeats
+            plan[t, b] = forced[t, b] or a != prev
+            reps, prev = (1 if plan[t, b] else reps + 1), a
+    return plan, forced
+
+
+def test_an_expert_drives_act_and_replay_by_one_rule(mind_agent):
+    """Actions handed to Agent.act (an expert driving the agent) and the same actions replayed with
+    no recorded planner steps (behaviour cloning) take the one teacher-forced policy step: the
+    planner chooses where a plain-Python rule says, and logits, values and log-probs agree."""
+    agent, params, q = mind_agent
+    actions = np.array([[0] * 7 + [1, 1, 3, 2, 2],     # 5 repeats then forced; a change; stop; after the stop
+                        [1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 3, 3],
+                        [2, 0, 2, 0, 0, 3, 0, 0, 0, 0, 0, 0]]).T.astype(np.int32)
+    assert actions.shape == (T, B)
+    rgb = jax.random.uniform(jax.random.key(7), (T, B, 64, 64, 3))
+    rec = jax.device_get(_act_scan(agent)(params, jax.random.key(8), rgb, q, jnp.asarray(actions)))
+    np.testing.assert_array_equal(rec["actions"], actions)
+    plan, forced = _expert_plan_reference(actions, agent.config.navigator.max_repeats)
+    np.testing.assert_array_equal(rec["planned"], plan)
+    np.testing.assert_array_equal(rec["forced"], forced)
+    rep = jax.device_get(agent.replay(params["navigator"], q, rec["features"], rec["minds"], jnp.asarray(actions)))
+    np.testing.assert_array_equal(rep.planned, plan)
+    tol = dict(rtol=1e-5, atol=1e-5)
+    for got, want in ((rep.planner_logits, "planner_logits"), (rep.controller_logits, "controller_logits"),
+                      (rep.value, "values"), (rep.planner_log_prob, "planner_log_prob"),
+                      (rep.controller_log_prob, "controller_log_prob")):
+        np.testing.assert_allclose(got, rec[want], **tol)
 
 
 def test_bc_inputs_are_what_the_agent_reads_behind_the_expert(tiny, mind_agent):
@@ -81,7 +126,7 @@ def test_bc_inputs_are_what_the_agent_reads_behind_the_expert(tiny, mind_agent):
     params = agent.init(jax.random.key(4))
     batch = StageData(ds, 2, 0).batch_at(0)
     L = int(ds.config.max_actions)
-    cfg = dataclasses.replace(BCStageConfig(), window=L, cache=False)
+    cfg = dataclasses.replace(BCStageConfig(), window=L, spawn="level", cache=False)
     ctx = StageContext(agent, cfg, CameraConfig(width=64, height=64), path_length=L)
     data = jax.jit(lambda p, b: bc.prepare(ctx, p, b, jax.random.key(5), {"level": jnp.int32(10 * L)}))(params, batch)
     b = batch["batch"]

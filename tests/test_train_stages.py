@@ -19,6 +19,7 @@ import pytest
 import train_helpers as th
 from mindjax.data import load_dataset
 from mindjax.train.agent import Agent
+from mindjax.train import bc
 from mindjax.train.bc import curriculum_update
 from mindjax.train.checkpoint import TrainState
 from mindjax.train.config import BCStageConfig, STAGES
@@ -104,6 +105,74 @@ def test_curriculum_patience_advances_a_level_held_too_long():
         e, _, forced = curriculum_update(e, jnp.float32(0.5), jnp.int32(step), cfg0, 200)
         assert not bool(forced)
     assert int(e["level"]) == 5
+
+
+@functools.lru_cache(maxsize=None)
+def _bc_prepare(spawn, window):
+    """bc.prepare of the blindfold agent (no frames to render: only the segment's actions and mask)."""
+    cfg = th.run_config("blindfold")
+    agent = Agent(cfg.agent)
+    ctx = StageContext(agent, dataclasses.replace(cfg.bc, window=window, spawn=spawn, cache=False),
+                       camera_for(cfg.agent), path_length=200)
+    params = agent.init(jax.random.key(0), ("question", "navigator"))
+    return jax.jit(lambda b, k, level: bc.prepare(ctx, params, b, k, {"level": level})), ctx
+
+
+@pytest.mark.parametrize("spawn", ["uniform", "level"])
+def test_bc_segments_start_fresh_and_end_with_the_stop(ds, spawn):
+    """At every curriculum level (below, at and beyond the window) every valid path's segment is
+    the expert's last d actions, stop included, with d = min(level, n, window) for spawn "level"
+    and d drawn from 1 .. min(level, n, window) for "uniform" (each value appears)."""
+    W = 12
+    prep, _ = _bc_prepare(spawn, W)
+    batch = StageData(ds, 8, 0).batch_at(0)
+    b = jax.device_get(batch["batch"])
+    n = b.action_mask.sum(1)
+    for level in (3, W, 40):
+        seen = [set() for _ in n]
+        for k in range(12):
+            d = jax.device_get(prep(batch, jax.random.key(k), jnp.int32(level)))
+            mask, acts = np.asarray(d["mask"]).T, np.asarray(d["actions"]).T  # (B, W)
+            for i in np.flatnonzero(b.valid):
+                top = min(level, n[i], W)
+                di = int(mask[i].sum())
+                assert mask[i, :di].all() and not mask[i, di:].any()
+                np.testing.assert_array_equal(acts[i, :di], b.actions[i, n[i] - di:n[i]])
+                assert acts[i, di - 1] == bc.STOP
+                assert (di == top) if spawn == "level" else (1 <= di <= top), (spawn, level, di, top)
+                seen[i].add(di)
+        if spawn == "uniform":
+            for i in np.flatnonzero(b.valid):
+                if min(level, n[i], W) == 3:
+                    assert seen[i] == {1, 2, 3}, seen[i]
+
+
+def test_bc_losses_weigh_the_expert_s_inflections(ds):
+    """The planner and controller cross-entropies are means weighted by inflection_weight where the
+    expert's action changes (NumPy reference on the same replay), and the weight matters."""
+    prep, ctx = _bc_prepare("level", 12)
+    batch = StageData(ds, 8, 0).batch_at(0)
+    agent = ctx.agent
+    params = agent.init(jax.random.key(0), ("question", "navigator"))
+    data = prep(batch, jax.random.key(0), jnp.int32(12))
+    q = agent.encode_question(params, data["tokens"], data["token_mask"])
+    rep = jax.device_get(agent.replay(params["navigator"], q, data["feats"], data["minds"], data["actions"]))
+    a, mask = np.asarray(data["actions"]), np.asarray(data["mask"])
+    planned, asked = rep.planned & mask, ~rep.forced & mask
+    prev = np.concatenate([np.full_like(a[:1], -1), a[:-1]], 0)
+    w = np.where(a != prev, ctx.config.inflection_weight, 1.0)
+    assert ctx.config.inflection_weight != 1.0 and (a == prev)[np.asarray(data["mask"])].any()
+
+    def ce(logits, labels):
+        lp = logits - np.log(np.exp(logits - logits.max(-1, keepdims=True)).sum(-1, keepdims=True)) - logits.max(-1, keepdims=True)
+        return -np.take_along_axis(lp, labels[..., None], -1)[..., 0]
+
+    want_p = (ce(rep.planner_logits, a) * w * planned).sum() / (w * planned).sum()
+    want_c = (ce(rep.controller_logits, (~planned).astype(int)) * w * asked).sum() / (w * asked).sum()
+    _, m = bc.loss(ctx, params, data, {}, None)
+    np.testing.assert_allclose([m["planner_ce"], m["controller_ce"]], [want_p, want_c], rtol=1e-5)
+    plain_c = (ce(rep.controller_logits, (~planned).astype(int)) * asked).sum() / asked.sum()
+    assert abs(want_c - plain_c) > 1e-4
 
 
 def test_stage_out_of_order_names_the_missing_stage(tiny, tmp_path):

@@ -62,7 +62,7 @@ BUDGETS = {
     # the default: a few hours on a 2-core CPU
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
                   {"perception": 600, "vae": 600, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150},
-                  {**_SHARED, "vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.window": 30, "bc.master_accuracy": 0.8, "bc.level_patience": 3,
+                  {**_SHARED, "vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.master_accuracy": 0.8, "bc.level_patience": 3,
                    "a2c.max_actions": 40, "reinforce.max_actions": 40, "a2c.batch_size": 16,
                    "reinforce.batch_size": 16},
                   eval_max_actions=100, eval_limit=100, eval_batch=16, fewshot_sizes=(50, 100, 200, 400)),

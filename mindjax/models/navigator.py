@@ -129,6 +129,12 @@ class PolicyOutput:
     controller_log_prob: jax.Array  # (...,): log p(decision) when the controller was asked, else 0
 
 
+def must_plan(carry: PolicyCarry, max_repeats: int) -> jax.Array:
+    """Where control returns to the planner without asking the controller: an episode's first
+    step, after a stop, or once the action has been carried out `max_repeats` times."""
+    return (~carry.started) | (carry.action == STOP) | (carry.repeats >= max_repeats)
+
+
 @dataclasses.dataclass(frozen=True)
 class Navigator(C.PureModel):
     """Planner + controller as pure functions over an explicit parameter pytree."""
@@ -190,23 +196,34 @@ class Navigator(C.PureModel):
         return self.module.apply({"params": params}, jnp.asarray(planner_h, jnp.float32), jnp.asarray(image, jnp.float32),
                                  jnp.asarray(action, jnp.int32), method=_NavigatorModule.controller)
 
-    def policy_step(self, params, key, carry: PolicyCarry, image, question, mind=None, greedy: bool = False):
+    def policy_step(self, params, key, carry: PolicyCarry, image, question, mind=None, greedy: bool = False,
+                    action=None, planned=None):
         """One primitive action: (carry, PolicyOutput). Samples from the planner and controller with
-        `key` (typed), or takes their argmax when `greedy` (static). See the module docstring."""
+        `key` (typed), or takes their argmax when `greedy` (static). See the module docstring.
+
+        Teacher-forced, the same step takes a given `action` (...,) int instead (key may be None):
+        `planned` (..., bool) says where the planner chose it (a recorded rollout's
+        `PolicyOutput.planned`); without it, the expert's rule `must_plan(carry) | (action !=
+        carry.action)` decides: the planner chooses where it must or where the action changes, the
+        controller continues where the action repeats. The outputs (logits, values, log-probs of
+        the decisions taken) are then those of the given decisions: one rule serves rollouts,
+        behaviour cloning and the actor-critic losses (`mindjax.train.agent.Agent.replay`)."""
         self._check("Navigator.policy_step", image, question, mind)
-        C.require_key(key, "Navigator.policy_step")
         c = self.config
-        k_ctrl, k_plan = jax.random.split(key)
-
+        forced = must_plan(carry, c.max_repeats)
         ctrl_logits = self.controller_step(params, self.planner_hidden(carry.planner), image, carry.action)
-        cont = (jnp.argmax(ctrl_logits, -1) if greedy else jax.random.categorical(k_ctrl, ctrl_logits)) == 1
-        forced = (~carry.started) | (carry.action == STOP) | (carry.repeats >= c.max_repeats)
-        keep = cont & ~forced
-
         prev = jnp.where(carry.started, carry.action, c.start_action)
         new_planner, logits, value = self.planner_step(params, carry.planner, image, question, prev, mind)
-        chosen = jnp.argmax(logits, -1) if greedy else jax.random.categorical(k_plan, logits)
-        plan = ~keep
+        if action is None:
+            C.require_key(key, "Navigator.policy_step")
+            k_ctrl, k_plan = jax.random.split(key)
+            cont = (jnp.argmax(ctrl_logits, -1) if greedy else jax.random.categorical(k_ctrl, ctrl_logits)) == 1
+            plan = ~(cont & ~forced)
+            chosen = jnp.argmax(logits, -1) if greedy else jax.random.categorical(k_plan, logits)
+        else:
+            chosen = jnp.asarray(action, jnp.int32)
+            plan = forced | ((chosen != carry.action) if planned is None else jnp.asarray(planned, bool))
+            cont = ~plan
         action = jnp.where(plan, chosen, carry.action).astype(jnp.int32)
 
         logp = jax.nn.log_softmax(logits, -1)

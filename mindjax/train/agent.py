@@ -20,7 +20,8 @@ state before (m_t, a_t). The last `QAConfig.num_frames` frame features are kept 
 the answerer (only frames the agent itself saw).
 
 `replay` recomputes the navigator's outputs along a recorded (or expert) action sequence with
-gradients: behaviour cloning and the actor-critic losses both use it.
+gradients, by the same teacher-forced step that `act` takes when an `action` drives it:
+behaviour cloning and the actor-critic losses both use it.
 """
 
 from __future__ import annotations
@@ -37,7 +38,6 @@ from mindjax.models import (
     QAModel, QuestionConfig, QuestionEncoder, VAEConfig, with_mental_image,
 )
 from mindjax.models import imagery as imagery_lib
-from mindjax.models._common import where_tree
 from mindjax.models.navigator import STOP, PolicyCarry, PolicyOutput
 
 VARIANTS = ("pacman", "mind", "blindfold")
@@ -140,13 +140,6 @@ class AgentStep:
     imagined: jax.Array  # (..., D) mean of the imagined m_{t+k} after (m_t, a_t) (zeros unless mind)
 
 
-@flax.struct.dataclass
-class Replay:
-    planner_logits: jax.Array  # (T, ..., 4)
-    controller_logits: jax.Array  # (T, ..., 2)
-    values: jax.Array  # (T, ...)
-
-
 def _push(buffer, mask, x):
     """Shift a (..., N, F) buffer one slot older and put x (..., F) in the newest slot."""
     return (jnp.concatenate([buffer[..., 1:, :], x[..., None, :]], axis=-2),
@@ -215,8 +208,8 @@ class Agent:
 
     def act(self, params, key, carry: AgentCarry, rgb, question_enc, greedy: bool = False,
             action: Optional[jax.Array] = None) -> tuple[AgentCarry, AgentStep]:
-        """One primitive step from the frame rgb (..., S, S, 3). `action` (...,) overrides the
-        policy's choice (an expert or scripted navigator driving the same agent)."""
+        """One primitive step from the frame rgb (..., S, S, 3). `action` (...,) teacher-forces
+        the policy (an expert or scripted navigator driving the same agent: see `Navigator.policy_step`)."""
         c = self.config
         feats = self.features(params, rgb)
         frames, fmask = _push(carry.frames, carry.frame_mask, feats)
@@ -228,11 +221,7 @@ class Agent:
             mind = jnp.zeros(lead + (c.imagery.hidden,), jnp.float32)
             code = jnp.zeros(lead + (c.imagery.latent_dim,), jnp.float32)
         pcarry, pout = self.navigator.policy_step(params["navigator"], key, carry.policy, feats, question_enc,
-                                                  mind if c.uses_mind else None, greedy=greedy)
-        if action is not None:
-            a = jnp.asarray(action, jnp.int32)
-            pcarry = pcarry.replace(action=a)
-            pout = pout.replace(action=a)
+                                                  mind if c.uses_mind else None, greedy=greedy, action=action)
         a = pout.action
         if c.uses_mind:
             icarry, mix = self.imagery.step(params["imagery"], carry.imagery, code, a)
@@ -257,52 +246,25 @@ class Agent:
         return self.qa.answer(params["qa"], frames, mask, tokens, token_mask)
 
     # ------------------------------------------------------------------ replay (losses)
-    def replay(self, nav_params, question_enc, features, minds, actions, planned) -> Replay:
-        """The navigator's outputs along a fixed action sequence, with gradients.
+    def replay(self, nav_params, question_enc, features, minds, actions, planned=None) -> PolicyOutput:
+        """The navigator's outputs (T, ...) along a fixed action sequence, with gradients: a scan of
+        the teacher-forced `Navigator.policy_step`, the rollout's own step.
 
-        features (T, B, F), minds (T, B, H), actions (T, B) int, planned (T, B) bool (the planner chose
-        the action at that step; the controller chose to continue otherwise), question_enc (B, Q).
-        Step t mirrors `Navigator.policy_step`: the controller reads the planner state before the
-        step and the previous action; the planner's state advances only where planned."""
+        features (T, B, F), minds (T, B, H), actions (T, B) int, question_enc (B, Q); planned (T, B)
+        bool: where the planner chose the action (a recorded rollout's), or None for an expert's
+        action sequence (the planner chooses where it must or where the action changes). The result's
+        `planned` and `forced` are the planner's steps and those where the controller was not asked."""
         nav = self.navigator
-        c = nav.config
         use_mind = self.config.uses_mind
-        B = actions.shape[1:]
+        T = actions.shape[0]
+        plans = jnp.zeros(actions.shape, bool) if planned is None else planned
 
         def body(carry, x):
-            pc, prev, started = carry
             f, m, a, plan = x
-            ctrl = nav.controller_step(nav_params, nav.planner_hidden(pc), f, prev)
-            prev_in = jnp.where(started, prev, c.start_action)
-            new_pc, logits, value = nav.planner_step(nav_params, pc, f, question_enc, prev_in, m if use_mind else None)
-            pc = where_tree(plan, new_pc, pc)
-            return (pc, a, jnp.ones_like(started)), (logits, ctrl, value)
+            return nav.policy_step(nav_params, None, carry, f, question_enc, m if use_mind else None,
+                                   action=a, planned=None if planned is None else plan)
 
-        init = (nav.initial_planner_carry(B), jnp.full(B, STOP, jnp.int32), jnp.zeros(B, bool))
-        _, (logits, ctrl, values) = jax.lax.scan(body, init, (features, minds, actions, planned))
-        return Replay(logits, ctrl, values)
-
-
-def expert_segments(actions, mask, max_repeats: int):
-    """Planner / controller labels of an expert action sequence (T, B) with validity mask (T, B).
-
-    Returns (planned, asked): `planned` where the planner picks the action (the first step, a
-    change of action, after `max_repeats` repeats, or after a stop); `asked` where the controller
-    is asked (every other valid step after the first whose previous action was not a stop and not
-    yet repeated `max_repeats` times). The controller's label at an asked step is ~planned."""
-
-    def body(carry, x):
-        prev, reps, started = carry
-        a, m = x
-        forced = (~started) | (prev == STOP) | (reps >= max_repeats)
-        plan = forced | (a != prev)
-        reps = jnp.where(plan, 1, reps + 1)
-        return (a, reps, started | m), (plan & m, (~forced) & m)
-
-    B = actions.shape[1:]
-    init = (jnp.full(B, STOP, jnp.int32), jnp.zeros(B, jnp.int32), jnp.zeros(B, bool))
-    _, (planned, asked) = jax.lax.scan(body, init, (actions.astype(jnp.int32), mask))
-    return planned, asked
+        return jax.lax.scan(body, nav.initial_carry(actions.shape[1:]), (features, minds, actions, plans), length=T)[1]
 
 
 def imagery_states(imagery: ImageryModel, params, codes, actions):

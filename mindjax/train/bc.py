@@ -13,9 +13,23 @@ EmbodiedQA's fixed schedule does: the teacher-forced accuracy of the last action
 has a ceiling (when to stop turning is ambiguous from one 64x64 frame), so a strict threshold
 can hold a short run at the first level forever. Logged as `curriculum_forced`.
 
-A segment longer than `window` actions is trained on a random `window`-long part of it (a static
-shape for every level). The planner is supervised at its steps (cross-entropy with the expert
-action), the controller where it is asked (continue = the expert repeats the action)."""
+Segments start where the agent would be spawned: at an expert pose d actions before the end
+of the path, with a fresh navigator state, and run to the stop, so every update's loss covers the
+final approach and the stop at every level. With `spawn` "uniform" (the default) d is drawn
+uniformly from 1 .. level for each path, so short and long spawns are both trained from a fresh
+state, as evaluation spawns them (T-10, T-30, T-50 with no history); with "level" d = level
+(EmbodiedQA's "last k actions"). d is capped by the path's length and by `window` (the static
+segment length, 50 by default: the farthest evaluation spawn), so levels past `window` train as
+`window` does. EmbodiedQA instead teacher-forces the whole history of the path before the
+segment, and warms its planner up along the expert path at evaluation; here evaluation spawns
+the agent fresh, and BC trains what evaluation asks. `stop_recall` logs how often the navigator
+itself would stop where the expert stops.
+
+The planner is supervised at its steps (cross-entropy with the expert action), the controller
+where it is asked (continue = the expert repeats the action). Both losses use *inflection
+weighting* (Wijmans et al., CVPR 2019): a step whose expert action differs from the previous one
+(the segment's first step, every turn that starts or ends a run, the stop) weighs
+`inflection_weight`, every other step 1, and each loss is the weighted mean over its steps."""
 
 from __future__ import annotations
 
@@ -23,7 +37,7 @@ import jax
 import jax.numpy as jnp
 
 from mindjax.models.navigator import STOP
-from mindjax.train.agent import expert_segments, imagery_states
+from mindjax.train.agent import imagery_states
 from mindjax.train.cache import path_poses
 from mindjax.train.stage import Stage, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
 
@@ -57,9 +71,12 @@ def prepare(ctx, params, batch, key, extra):
     b = batch["batch"]
     W = cfg.window
     n = n_actions(b)
-    seg = jnp.minimum(extra["level"], n)
-    slack = jnp.maximum(seg - W, 0)
-    start = n - seg + jax.random.randint(key, n.shape, 0, slack + 1)
+    top = jnp.maximum(jnp.minimum(jnp.minimum(extra["level"], n), W), 1)
+    if cfg.spawn == "uniform":
+        d = jax.random.randint(key, n.shape, 1, top + 1)
+    else:
+        d = top
+    start = n - d
     actions = gather_steps(b.actions, start, W)
     t = start[:, None] + jnp.arange(W)[None]
     mask = (t < n[:, None]) & b.valid[:, None]
@@ -73,18 +90,27 @@ def prepare(ctx, params, batch, key, extra):
         minds = imagery_states(agent.imagery, params["imagery"], tm(frames["codes"]), actions)
     else:
         minds = jnp.zeros(actions.shape + (agent.config.imagery.hidden,), jnp.float32)
-    planned, asked = expert_segments(actions, mask, agent.config.navigator.max_repeats)
-    return {"feats": feats, "minds": minds, "actions": actions, "mask": mask, "planned": planned, "asked": asked,
-            "tokens": b.tokens, "token_mask": b.token_mask}
+    return {"feats": feats, "minds": minds, "actions": actions, "mask": mask, "tokens": b.tokens,
+            "token_mask": b.token_mask}
+
+
+def inflection_weights(actions, weight):
+    """(T, B) loss weights: `weight` where the expert's action differs from the previous one (the
+    first step included), 1 elsewhere."""
+    prev = jnp.concatenate([jnp.full_like(actions[:1], STOP), actions[:-1]], 0)
+    return jnp.where((actions != prev) | (jnp.arange(actions.shape[0]) == 0)[:, None], jnp.float32(weight), 1.0)
 
 
 def loss(ctx, params, data, extra, key):
     agent = ctx.agent
     q = agent.encode_question(params, data["tokens"], data["token_mask"])
-    rep = agent.replay(params["navigator"], q, data["feats"], data["minds"], data["actions"], data["planned"])
-    a, planned, asked, mask = data["actions"], data["planned"], data["asked"], data["mask"]
-    planner_ce = masked_mean(cross_entropy(rep.planner_logits, a), planned)
-    controller_ce = masked_mean(cross_entropy(rep.controller_logits, (~planned).astype(jnp.int32)), asked)
+    # the expert's actions teacher-force the policy's own step: it says where the planner chose
+    rep = agent.replay(params["navigator"], q, data["feats"], data["minds"], data["actions"])
+    a, mask = data["actions"], data["mask"]
+    planned, asked = rep.planned & mask, ~rep.forced & mask
+    w = inflection_weights(a, ctx.config.inflection_weight)
+    planner_ce = masked_mean(cross_entropy(rep.planner_logits, a), planned * w)
+    controller_ce = masked_mean(cross_entropy(rep.controller_logits, (~planned).astype(jnp.int32)), asked * w)
     # what the navigator itself would do at each step, given the expert's history
     prev = jnp.concatenate([jnp.full_like(a[:1], STOP), a[:-1]], 0)
     keeps = asked & (jnp.argmax(rep.controller_logits, -1) == 1)
@@ -92,7 +118,8 @@ def loss(ctx, params, data, extra, key):
     acc = masked_mean((greedy == a).astype(jnp.float32), mask)
     total = planner_ce + controller_ce
     return total, {"planner_ce": planner_ce, "controller_ce": controller_ce, "action_accuracy": acc,
-                   "planner_accuracy": masked_mean((jnp.argmax(rep.planner_logits, -1) == a).astype(jnp.float32), planned)}
+                   "planner_accuracy": masked_mean((jnp.argmax(rep.planner_logits, -1) == a).astype(jnp.float32), planned),
+                   "stop_recall": masked_mean((greedy == STOP).astype(jnp.float32), mask & (a == STOP))}
 
 
 def cache_poses(ctx, n):

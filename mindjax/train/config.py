@@ -123,7 +123,9 @@ class QAStageConfig(StageConfig):
 @dataclasses.dataclass(frozen=True)
 class BCStageConfig(StageConfig):
     lr: float = 1e-3
-    window: int = 40  # actions per training segment (static shape; longer segments are windowed)
+    window: int = 50  # actions per segment (static shape): the farthest spawn from the end, the last level
+    spawn: str = "uniform"  # a segment's fresh start: "uniform" in 1 .. level actions before the end, or "level"
+    inflection_weight: float = 3.2  # loss weight of steps where the expert's action changes (1: off); Wijmans et al.
     curriculum_start: int = 5  # actions from the target at the first level
     curriculum_step: int = 5  # back off this many more actions once a level is mastered
     master_accuracy: float = 0.9  # mastered: teacher-forced greedy action accuracy over a check window
@@ -137,6 +139,11 @@ class BCStageConfig(StageConfig):
             _bad(self, "level_patience", "must be an integer >= 0")
         if not 0 < self.master_accuracy <= 1:
             _bad(self, "master_accuracy", "must lie in (0, 1]")
+        if self.spawn not in ("uniform", "level"):
+            _bad(self, "spawn", "must be 'uniform' or 'level'")
+        if isinstance(self.inflection_weight, bool) or not isinstance(self.inflection_weight, (int, float)) \
+                or not self.inflection_weight > 0:
+            _bad(self, "inflection_weight", "must be a positive number")
 
 
 @dataclasses.dataclass(frozen=True)

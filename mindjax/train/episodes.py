@@ -79,7 +79,6 @@ class Trajectory:
     minds: jax.Array  # (T, B, H) imagery hidden state the planner read
     actions: jax.Array  # (T, B) int32
     planned: jax.Array  # (T, B) bool: the planner chose the action
-    asked: jax.Array  # (T, B) bool: the controller was asked (and its decision taken)
     active: jax.Array  # (T, B) bool: the episode was running at step t
     done: jax.Array  # (T, B) bool: the episode ended with this step
     r_p: jax.Array  # (T, B)
@@ -142,7 +141,7 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
         r_p = jnp.where(active, nxt.reward, 0.0) if rewards.use_progressive else jnp.zeros((B,), jnp.float32)
         final_logits = jnp.where(done[:, None], logits, final_logits)
         rec = dict(features=out.features, minds=out.mind, actions=out.action, planned=out.policy.planned & active,
-                   asked=(~out.policy.forced) & active, active=active, done=done, r_p=r_p, r_m=r_m,
+                   active=active, done=done, r_p=r_p, r_m=r_m,
                    values=out.policy.value, poses=nxt.pose, dist=nxt.info["dist_to_target"], imagined=out.imagined,
                    stopped=nxt.info["terminated"] & active, steps=nxt.info["steps"])
         if record_frames:
@@ -157,7 +156,7 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     r_f = jnp.where(rec["done"], final_reward(correct, n, rewards)[None], 0.0)
     return Trajectory(
         features=rec["features"], minds=rec["minds"], actions=rec["actions"], planned=rec["planned"],
-        asked=rec["asked"], active=rec["active"], done=rec["done"], r_p=rec["r_p"], r_m=rec["r_m"], r_f=r_f,
+        active=rec["active"], done=rec["done"], r_p=rec["r_p"], r_m=rec["r_m"], r_f=r_f,
         values=rec["values"], poses=jnp.concatenate([state.pose[None], rec["poses"]], 0),
         dist=jnp.concatenate([state.info["dist_to_target"][None], rec["dist"]], 0), imagined=rec["imagined"],
         final_logits=final_logits, n_actions=n, stopped=stopped, correct=correct, rgb=rec.get("rgb"))

@@ -37,15 +37,12 @@ def log_probs(ctx, params, data):
     q = agent.encode_question(params, data["tokens"], data["token_mask"])
     rep = agent.replay(params["navigator"], q, traj.features, traj.minds, traj.actions, traj.planned)
     mask = traj.active & data["valid"][None]
+    logp = rep.planner_log_prob + rep.controller_log_prob  # each 0 where its decision was not taken
     plp = jax.nn.log_softmax(rep.planner_logits, -1)
     clp = jax.nn.log_softmax(rep.controller_logits, -1)
-    plan_lp = jnp.take_along_axis(plp, traj.actions[..., None], -1)[..., 0]
-    cont = (~traj.planned).astype(jnp.int32)
-    ctrl_lp = jnp.take_along_axis(clp, cont[..., None], -1)[..., 0]
-    logp = jnp.where(traj.planned, plan_lp, 0.0) + jnp.where(traj.asked, ctrl_lp, 0.0)
-    ent = (jnp.where(traj.planned, -jnp.sum(jnp.exp(plp) * plp, -1), 0.0)
-           + jnp.where(traj.asked, -jnp.sum(jnp.exp(clp) * clp, -1), 0.0))
-    return logp, ent, rep.values, mask
+    ent = (jnp.where(rep.planned, -jnp.sum(jnp.exp(plp) * plp, -1), 0.0)
+           + jnp.where(rep.forced, 0.0, -jnp.sum(jnp.exp(clp) * clp, -1)))
+    return logp, ent, rep.value, mask
 
 
 def summary(data):
