@@ -7,6 +7,15 @@ One jitted function runs a batch of episodes and returns their metrics (`evaluat
 greedy actions, the QA model called once, when the agent stops (or runs out of actions), on
 the frames the agent itself saw. An episode whose spawn is missing (the expert path is too short
 for that level) is invalid: counted as `n_invalid`, never averaged in.
+
+The protocol is EmbodiedQA's (Das et al. 2018; its training/train_nav.py evaluation): spawns 10,
+30 and 50 actions before the end of the question's expert path, greedy planner and controller,
+at most 100 actions, the metrics of `mindjax.eval.metrics`. Where it departs: EmbodiedQA first
+runs its planner along the expert path up to the spawn (teacher-forced, so the agent starts with
+the path's history in its hidden state); here the agent starts fresh at the spawn, with only what
+it sees itself, which is what behaviour cloning trains (`mindjax.train.bc`) and what an agent
+dropped into a house has. Distances are geodesic on the navigation grid, as EmbodiedQA's are on
+its occupancy grid.
 """
 
 from __future__ import annotations
