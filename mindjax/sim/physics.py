@@ -165,14 +165,30 @@ class Physics:
     def pose(data: mjx.Data) -> jax.Array:
         return data.qpos[:3]
 
-    def with_contacts_near(self, model: mjx.Model, xy) -> mjx.Model:
-        """The model with its collision slots holding the house boxes nearest to the point xy."""
-        s, n, k = self.first_box, self.config.max_boxes, self.config.contact_slots
+    def box_distances(self, model: mjx.Model, xy) -> tuple[jax.Array, jax.Array]:
+        """(dist, reaches), each (max_boxes,): the 2-D distance from the point xy to each house box's
+        footprint (0 inside it), and whether the box reaches into the agent's height [0, AGENT_TOP)
+        (only those block the agent; parked slots lie far below the floor and do not)."""
+        s, n = self.first_box, self.config.max_boxes
         center = model.geom_pos[s:s + n]
         half = model.geom_size[s:s + n]
         gap = jnp.maximum(jnp.abs(center[:, :2] - xy) - half[:, :2], 0.0)
         dist = jnp.linalg.norm(gap, axis=-1)
         reaches = (center[:, 2] - half[:, 2] < AGENT_TOP) & (center[:, 2] + half[:, 2] > 0.0)
+        return dist, reaches
+
+    def clearance(self, model: mjx.Model, xy) -> jax.Array:
+        """The 2-D distance from the point xy to the nearest blocking box footprint (inf if none):
+        the body of radius agent_radius is inside a box when this is below agent_radius."""
+        dist, reaches = self.box_distances(model, xy)
+        return jnp.min(jnp.where(reaches, dist, jnp.inf))
+
+    def with_contacts_near(self, model: mjx.Model, xy) -> mjx.Model:
+        """The model with its collision slots holding the house boxes nearest to the point xy."""
+        s, n, k = self.first_box, self.config.max_boxes, self.config.contact_slots
+        center = model.geom_pos[s:s + n]
+        half = model.geom_size[s:s + n]
+        dist, reaches = self.box_distances(model, xy)
         _, near = jax.lax.top_k(-jnp.where(reaches, dist, jnp.inf), k)
         ok = reaches[near][:, None]
         # the proxy: the box's footprint, spanning the height of the agent's collision sphere
@@ -187,6 +203,10 @@ class Physics:
 
     def act(self, model: mjx.Model, data: mjx.Data, action) -> mjx.Data:
         """Carry out one primitive action (stop leaves the agent where it is)."""
+        return self.act_with_path(model, data, action)[0]
+
+    def act_with_path(self, model: mjx.Model, data: mjx.Data, action) -> tuple[mjx.Data, jax.Array]:
+        """`act`, and the pose after each of its substeps, (substeps, 3) (the start pose for stop)."""
         cfg = self.config
         model = self.with_contacts_near(model, data.qpos[:2])
         yaw = data.qpos[2]
@@ -197,15 +217,17 @@ class Physics:
         qvel = jnp.stack([fwd * speed * jnp.cos(yaw), fwd * speed * jnp.sin(yaw), turn * omega])
 
         def substep(d, _):
-            return mjx.step(model, d), None
+            d = mjx.step(model, d)
+            return d, d.qpos[:3]
 
         # the rate is set once: free of contact it is kept exactly (no gravity, no damping);
         # a contact removes the velocity into the obstacle and nothing puts it back
-        moved, _ = jax.lax.scan(substep, data.replace(qvel=qvel), None, length=cfg.substeps)
+        moved, path = jax.lax.scan(substep, data.replace(qvel=qvel), None, length=cfg.substeps)
         # a turn ends exactly 9 degrees on (the hinge integrates the same rate each substep)
         moved = moved.replace(qvel=jnp.zeros_like(moved.qvel))
         stay = (action == STOP) | ~((action >= 0) & (action < NUM_ACTIONS))
-        return jax.tree_util.tree_map(lambda a, b: jnp.where(stay, a, b), data, moved)
+        path = jnp.where(stay, data.qpos[:3], path)
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(stay, a, b), data, moved), path
 
 
 def wrap_angle(a):
