@@ -1,8 +1,9 @@
 """Agent physics (mindjax.sim.physics): free-space moves, contact with walls and furniture, no penetration.
 
-Every rollout goes through ONE jitted function (a batch of B houses, T actions
-each, vmapped over the batched Model of `Physics.batched_house_model`), so the
-whole file pays for one compile of the physics step.
+Every rollout goes through ONE jitted function (`mindjax.sim.soak.make_walk`: a
+batch of B houses, T actions each, vmapped over the batched Model of
+`Physics.batched_house_model`), so the whole file pays for one compile of the
+physics step; the soak below chains calls of it.
 """
 
 from __future__ import annotations
@@ -21,12 +22,14 @@ from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.scenes.config import AGENT_RADIUS, AGENT_TOP, CONTACT_SKIN
 from mindjax.scenes.house import generate_house
 from mindjax.sim.physics import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Physics, PhysicsConfig, wrap_angle
+from mindjax.sim.soak import make_walk, random_actions
 
 B = 8  # houses per batch
 T = 60  # actions per rollout
 CLEAR = AGENT_RADIUS + CONTACT_SKIN  # how far the contact keeps the agent's centre from a footprint
 OPEN = 0.6  # m: "free space" poses are at least this far from every blocking box
-MAX_PENETRATION = 0.02  # m into the body (AGENT_RADIUS) tolerated anywhere
+MAX_PENETRATION = 0.002  # m into the body (AGENT_RADIUS) tolerated after any action
+SOAK_MIN_CLEARANCE = AGENT_RADIUS - MAX_PENETRATION  # 0.198 m, centre to any blocking footprint
 BATCHED_FIELDS = ("geom_pos", "geom_size", "geom_rbound", "geom_rgba")
 
 
@@ -89,31 +92,23 @@ def physics():
 
 
 @pytest.fixture(scope="module")
-def rollout(physics):
-    """rollout(scenes (B,), poses (B, 3), actions (B, T)) -> poses (B, T + 1, 3), the start included."""
-
-    def one(model, pose, actions):
-        data = physics.make_data(model, pose)
-
-        def body(d, a):
-            d = physics.act(model, d, a)
-            return d, physics.pose(d)
-
-        _, poses = jax.lax.scan(body, data, actions)
-        return jnp.concatenate([data.qpos[None, :3], poses])
-
-    @jax.jit
-    def run(scenes, poses, actions):
-        model, in_axes = physics.batched_house_model(scenes)
-        return jax.vmap(one, in_axes=(in_axes, 0, 0))(model, poses, actions)
+def walk(physics):
+    """The module's one compiled walk: walk(scenes (B,), poses (B, 3), actions (B, T)) -> SoakResult."""
+    run = make_walk(physics)
 
     def call(scenes, poses, actions):
         poses = jnp.asarray(poses, jnp.float32)
         actions = jnp.asarray(actions, jnp.int32)
         assert poses.shape == (B, 3) and actions.shape == (B, T)
-        return np.asarray(run(scenes, poses, actions), float)
+        return jax.device_get(run(scenes, poses, actions))
 
     return call
+
+
+@pytest.fixture(scope="module")
+def rollout(walk):
+    """rollout(scenes (B,), poses (B, 3), actions (B, T)) -> poses (B, T + 1, 3), the start included."""
+    return lambda scenes, poses, actions: np.asarray(walk(scenes, poses, actions).poses, float)
 
 
 def houses_and_scenes(seeds, max_boxes=DEFAULT_MAX_BOXES):
@@ -275,6 +270,54 @@ def test_random_walks_stay_clear_of_boxes(rollout, base, pose_seed, actions):
             assert not crossed.any(), f"house {house.seed}: action {t} passed through a wall ({xy[t]} -> {xy[t + 1]})"
 
 
+
+# ---------------------------------------------------------------------------
+# Soak: under load the body never enters a box
+# ---------------------------------------------------------------------------
+
+SOAK_ROUNDS = 40  # walks of T actions per house; each starts with a head-on approach
+
+
+def test_soak_body_never_enters_a_box(walk, batch):
+    """The CI-size soak (benchmarks/soak.py runs 100,000 actions in 32 houses): SOAK_ROUNDS x B walks of
+    T actions, every one forward-heavy random actions (mindjax.sim.soak.random_actions, never stop)
+    after two forwards from a head-on approach to a wall or a piece of furniture. Across the walks the
+    approach's free distance sweeps a whole action (0.25 m) in steps under 1 mm, so the first contact falls
+    in every substep at every depth, the last substep's included (the case that, at a constant rate of
+    5 cm a substep, left the body 10 mm in the box: 0.1900 m). After every action the centre stays
+    SOAK_MIN_CLEARANCE from every blocking footprint (NumPy reference geometry), and the walk never
+    leaves the house."""
+    houses, scenes = batch
+    rng = np.random.default_rng(3)
+    approaches = [_head_on_approach(house, want_wall=b % 2 == 0, rng=rng) for b, house in enumerate(houses)]
+    worst = (np.inf, None)
+    key = jax.random.key(3)
+    for r in range(SOAK_ROUNDS):
+        starts = []
+        for b, (pose, stop_xy, _) in enumerate(approaches):
+            d = np.array([np.cos(pose[2]), np.sin(pose[2])])
+            free = 2 * 0.25 - 0.25 * (r + b / B) / SOAK_ROUNDS  # (0.25, 0.5]: met in the second forward
+            starts.append([*(stop_xy - free * d), pose[2]])
+        key, sub = jax.random.split(key)
+        actions = np.array(random_actions(sub, (B, T)))
+        actions[:, :2] = FORWARD
+        out = walk(scenes, np.asarray(starts), actions)
+        for b, house in enumerate(houses):
+            c, h, _, _ = blocking_boxes(house)
+            xy = np.asarray(out.poses[b, 1:, :2], float)
+            clear = footprint_dist(xy, c, h).min(axis=-1)
+            t = int(np.argmin(clear))
+            if clear[t] < worst[0]:
+                worst = (float(clear[t]), f"house {house.seed}, walk {r}, after action {t} at {xy[t]}")
+            # the walk's own figure (Physics.clearance) is the reference's
+            np.testing.assert_allclose(out.clearance[b, 1:], clear, atol=1e-4)
+            x0, y0, x1, y1 = house.bounds
+            assert np.all((xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1)), f"house {house.seed}: left the house"
+    assert worst[0] >= SOAK_MIN_CLEARANCE, (
+        f"{worst[1]}: the centre came within {worst[0]:.4f} m of a box footprint "
+        f"({AGENT_RADIUS - worst[0]:.4f} m into the {AGENT_RADIUS} m body)")
+
+
 # ---------------------------------------------------------------------------
 # Houses as batched Model fields
 # ---------------------------------------------------------------------------
@@ -322,7 +365,7 @@ def test_house_model_rejects_wrong_box_budget(physics):
 @pytest.mark.parametrize("field, value", [
     ("max_boxes", 0), ("max_boxes", 2.5), ("substeps", 0), ("substeps", -3), ("contact_slots", 0),
     ("contact_skin", -0.01), ("forward_m", 0.0), ("turn_deg", -9.0), ("timestep", 0), ("agent_radius", 0.0),
-    ("forward_m", "far"),
+    ("forward_m", "far"), ("speed_ramp", -0.1), ("speed_ramp", 1.0),
 ])
 def test_physics_config_errors_name_the_field(field, value):
     with pytest.raises(ValueError, match=rf"PhysicsConfig\.{field}"):

@@ -6,10 +6,13 @@ slide y, hinge yaw) whose collider is a sphere at CONTACT_Z. A house enters the 
 batched geom fields only (`house_model`), the way MJX domain randomisation
 vmaps Model fields; so a batch of different houses shares one compiled step.
 
-A primitive action is carried out by `substeps` calls of `mjx.step` after the
-joint velocities are set to the action's constant rate: in free space the
-agent moves exactly 0.25 m or turns exactly 9 degrees; against a wall or
-furniture the contact constraint stops it.
+A primitive action is carried out by `substeps` calls of `mjx.step`; the
+joint velocities are set to the action's rate, which falls linearly through
+the action (`PhysicsConfig.speed_ramp`, `substep_shares`: 6.5, 5.75, 5, 4.25,
+3.5 cm of a forward), so that the overlap made by the last substep, which no
+contact solve of the action sees, stays within the collision skin: in free
+space the agent moves exactly 0.25 m or turns exactly 9 degrees; against a
+wall or furniture the contact constraint stops it.
 
 Contacts: the house's boxes are visual geoms of the model (they never collide
 themselves); before each action the `contact_slots` boxes nearest to the agent
@@ -50,12 +53,17 @@ class PhysicsConfig:
     agent_radius: float = AGENT_RADIUS  # m, the body
     contact_skin: float = CONTACT_SKIN  # m around the body in the collision sphere (see scenes.config)
     contact_slots: int = 8  # boxes nearest the agent that take part in contact each action
+    # the commanded rate falls linearly through an action, from (1 + speed_ramp) to (1 - speed_ramp)
+    # times its mean, so the last substep moves least (see `substep_shares`); 0: a constant rate
+    speed_ramp: float = 0.3
 
     def __post_init__(self):
         for f in ("max_boxes", "substeps", "contact_slots"):
             v = getattr(self, f)
             if not isinstance(v, int) or v <= 0:
                 raise ValueError(f"PhysicsConfig.{f}: must be a positive integer (got {v!r})")
+        if not isinstance(self.speed_ramp, (int, float)) or not 0 <= self.speed_ramp < 1:
+            raise ValueError(f"PhysicsConfig.speed_ramp: must be in [0, 1) (got {self.speed_ramp!r})")
         if not isinstance(self.contact_skin, (int, float)) or self.contact_skin < 0:
             raise ValueError(f"PhysicsConfig.contact_skin: must be >= 0 (got {self.contact_skin!r})")
         for f in ("forward_m", "turn_deg", "timestep", "agent_radius"):
@@ -66,6 +74,24 @@ class PhysicsConfig:
     @property
     def duration(self) -> float:
         return self.substeps * self.timestep
+
+    @property
+    def substep_shares(self) -> tuple[float, ...]:
+        """The share of an action's move (and turn) made in each substep; they add up to 1.
+
+        Why the rate falls: a substep integrates the velocity its contact solve allowed, and the
+        overlap it creates is seen by the next substep's collision pass. The overlap the last substep
+        creates is therefore seen by no solve of this action and stays in the pose the action ends
+        in (the next action pushes it out). At a constant 5 cm per substep that overlap exceeds the
+        4 cm skin, so the body ended up to 6-8 mm in a box (0.1936 m from a footprint at worst in
+        benchmarks/soak.py, against the 0.198 m it must keep). With the default ramp the last substep
+        moves 3.5 cm (within the skin), and an overlap made earlier is pushed out by the substeps
+        still to come (about a quarter per substep at solref 0.04 s and a 0.02 s timestep), so
+        every pose an action ends in keeps the body clear; in open floor the sum is unchanged."""
+        n, r = self.substeps, self.speed_ramp
+        if n == 1:
+            return (1.0,)
+        return tuple((1 + r * (1 - 2 * i / (n - 1))) / n for i in range(n))
 
 
 # Height of the centre of the agent's collision sphere. Every box that reaches into the agent's
@@ -210,20 +236,25 @@ class Physics:
         cfg = self.config
         model = self.with_contacts_near(model, data.qpos[:2])
         yaw = data.qpos[2]
-        speed = cfg.forward_m / cfg.duration
-        omega = math.radians(cfg.turn_deg) / cfg.duration
+        # speed * timestep is the whole forward (omega * timestep the whole turn); the velocity of
+        # substep i is shares[i] of it, so in free space the substeps add up to exactly one action
+        speed = cfg.forward_m / cfg.timestep
+        omega = math.radians(cfg.turn_deg) / cfg.timestep
         fwd = (action == FORWARD).astype(jnp.float32)
         turn = (action == TURN_LEFT).astype(jnp.float32) - (action == TURN_RIGHT).astype(jnp.float32)
         qvel = jnp.stack([fwd * speed * jnp.cos(yaw), fwd * speed * jnp.sin(yaw), turn * omega])
+        shares = np.asarray(cfg.substep_shares, np.float64)
+        scale = jnp.asarray(shares / np.concatenate([[1.0], shares[:-1]]), jnp.float32)
 
-        def substep(d, _):
-            d = mjx.step(model, d)
+        def substep(d, s):
+            # each substep scales the velocity the last one left: free of contact that is exactly
+            # the substep's share (no gravity, no damping); a contact removes the velocity into the
+            # obstacle, and scaling never puts it back
+            d = mjx.step(model, d.replace(qvel=d.qvel * s))
             return d, d.qpos[:3]
 
-        # the rate is set once: free of contact it is kept exactly (no gravity, no damping);
-        # a contact removes the velocity into the obstacle and nothing puts it back
-        moved, path = jax.lax.scan(substep, data.replace(qvel=qvel), None, length=cfg.substeps)
-        # a turn ends exactly 9 degrees on (the hinge integrates the same rate each substep)
+        moved, path = jax.lax.scan(substep, data.replace(qvel=qvel), scale)
+        # a turn ends exactly 9 degrees on (the hinge integrates every share of the turn)
         moved = moved.replace(qvel=jnp.zeros_like(moved.qvel))
         stay = (action == STOP) | ~((action >= 0) & (action < NUM_ACTIONS))
         path = jnp.where(stay, data.qpos[:3], path)
