@@ -148,8 +148,9 @@ class EQAEnv:
         model = self.physics.house_model(state.scene)
         data = self.physics.act(model, state.data, action)
         dist = geodesic_distance(state.target, data.qpos[:2])
-        # the soft contact lets the body squeeze ~1 cm into its skin, so it can enter gaps that the
-        # grid (dilated by the full collision radius) calls blocked, where the distance is inf: hold the
+        # the soft contact lets the body press into its 4 cm skin (never into the body itself after an
+        # action: benchmarks/soak.py), so it can enter gaps that the grid (dilated by the full collision
+        # radius) calls blocked, where the distance is inf: hold the
         # last finite distance there, so that r_p stays finite (and still sums to d_0 - d_T)
         dist = jnp.where(jnp.isfinite(dist), dist, state.info["dist_to_target"])
         r_p = state.info["dist_to_target"] - dist
