@@ -74,7 +74,7 @@ def cmd_demo(args) -> int:
     from mindjax.rundir import fresh_run_dir
     from mindjax.scenes import generate_house
     from mindjax.sim import CameraConfig, EnvConfig, Episode, EQAEnv
-    from mindjax.sim.rollout import expert_policy, rollout
+    from mindjax.sim.rollout import expert_plan, expert_policy, rollout
     from mindjax.viz import plot_topdown, save_frame_strip, save_gif
 
     out = fresh_run_dir(args.out or os.path.join("runs", "demo"), explicit=args.out is not None)
@@ -93,7 +93,7 @@ def cmd_demo(args) -> int:
     @jax.jit  # the house is an argument, not a constant: one compile serves every house
     def run(key, scene, episode):
         state = env.reset(key, scene, episode)
-        return rollout(env, expert_policy(env), state, key, args.steps)
+        return rollout(env, expert_policy(expert_plan(env, state)), state, key, args.steps)
 
     final, traj = run(jax.random.key(args.seed), scene, Episode(start, target))
     traj = jax.tree_util.tree_map(np.asarray, traj)

@@ -1,4 +1,4 @@
-"""The geodesic expert reaches its targets; the demo command writes its pictures and never overwrites."""
+"""The minimum-action expert reaches its targets in straight runs; the demo command writes its pictures and never overwrites."""
 
 import json
 import os
@@ -12,7 +12,7 @@ from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.cli import main
 from mindjax.scenes import generate_house
 from mindjax.sim import CameraConfig, EnvConfig, Episode, EQAEnv
-from mindjax.sim.rollout import expert_policy, random_policy, rollout
+from mindjax.sim.rollout import expert_plan, expert_policy, random_policy, rollout
 
 N_HOUSES, N_STEPS = 6, 160
 
@@ -43,7 +43,7 @@ def expert_runs():
     def run(keys):
         def one(key, scene, ep):
             st = env.reset(key, scene, ep)
-            final, traj = rollout(env, expert_policy(env), st, key, N_STEPS)
+            final, traj = rollout(env, expert_policy(expert_plan(env, st)), st, key, N_STEPS)
             return final, traj, st.info["d_0"]
 
         return jax.vmap(one)(keys, scenes, eps)
@@ -62,19 +62,23 @@ def test_expert_reaches_target_and_stops(expert_runs):
 
 
 def test_expert_path_is_near_geodesic(expert_runs):
-    """No detours: forwards * 0.25 m ~ d_0 (8-connected grid paths run up to 8% over the true shortest path)."""
+    """No detours: forwards * 0.25 m ~ d_0 (8-connected grid paths run up to 8% over the true
+    shortest path; measured 0.94 to 1.11 d_0 here)."""
     _, _, _, final, traj, d0 = expert_runs
     forwards = (traj.action == 0).sum(axis=1) * 0.25
     assert np.all(forwards >= d0 / 1.09 - 0.35)
-    assert np.all(forwards <= 1.35 * d0 + 0.5)
+    assert np.all(forwards <= 1.2 * d0 + 0.3)
 
 
 def test_expert_turns_are_bounded(expert_runs):
-    """Turns, most of the expert's actions, are never wasted: no left right after a right (or the
-    reverse), no turn run over 180 degrees (20 turns of 9), and at most 20 turns to face the path
-    plus 8 a metre along it (measured: 4.3 to 6.9 a metre on these paths; a zig-zag expert fails)."""
+    """Turns are never wasted and come in one go: no left right after a right (or the reverse), no
+    turn run over 180 degrees (20 turns of 9), at most 20 turns to face the path plus 3 a metre
+    along it (measured: 2.0 to 4.4 turns a metre in all, start included; the old greedy expert
+    turned 4.3 to 6.9 times a metre), and forward runs of at least 3 forwards on average (the
+    greedy expert's: 1.9)."""
     _, _, _, final, traj, d0 = expert_runs
     a = np.asarray(traj.action)
+    forwards = runs = 0
     for i, n in enumerate(np.asarray(final.info["steps"])):
         s = a[i, :n]
         turn = (s == 1) | (s == 2)
@@ -83,7 +87,11 @@ def test_expert_turns_are_bounded(expert_runs):
         for t in turn:
             run = run + 1 if t else 0
             assert run <= 20, (i, s.tolist())
-        assert turn.sum() <= 20 + 8 * d0[i], (i, int(turn.sum()), float(d0[i]))
+        assert turn.sum() <= 20 + 3 * d0[i], (i, int(turn.sum()), float(d0[i]))
+        fwd = s == 0
+        forwards += int(fwd.sum())
+        runs += int((fwd & ~np.r_[False, fwd[:-1]]).sum())
+    assert forwards / runs >= 3.0, forwards / runs
 
 
 def test_rewards_sum_to_distance_covered(expert_runs):

@@ -10,11 +10,12 @@ at it (yaw rounded to the 9-degree turn grid). Each candidate is rendered with
 the env's camera; the fraction of pixels whose segmentation box belongs to an
 object is read from `SceneArrays.box_object`.
 
-Expert (`mindjax.sim.expert.viewpoint_expert_action`): the geodesic expert walks to the
-viewpoint's position; once it would stop, it turns in place to the viewpoint's
-heading and then stops. Every action is carried out by the env's physics
-(`EQAEnv.transition`) inside `lax.scan`. Start and target headings lie on the
-9-degree grid, so the turn phase meets the target heading exactly.
+Expert (`mindjax.sim.expert.plan_path`): per target, a breadth-first search over the env's
+action lattice from the real start pose finds a minimum-action path to the viewpoint's position
+(within 0.1 m) and heading (its 9-degree bin), ending with stop. The plan's actions are then
+carried out by the env's physics (`EQAEnv.transition`) inside `lax.scan`, which records the
+poses; `replay` carries them out again from the start for the dataset's check. A path not
+found within `max_actions` is marked not stopped (and dropped by the dataset).
 """
 
 from __future__ import annotations
@@ -26,8 +27,7 @@ import numpy as np
 from mindjax.scenes.navigation import geodesic_distance
 from mindjax.sim.camera import render
 from mindjax.sim.env import EQAEnv, EnvConfig, make_episode
-from mindjax.sim.expert import viewpoint_expert_action
-from mindjax.sim.physics import STOP
+from mindjax.sim.expert import clearance_field, plan_path
 
 SPAWN_T = (10, 30, 50)
 SPAWN_LEVELS = tuple(f"T-{t}" for t in SPAWN_T)  # names of the spawn levels, in order
@@ -36,7 +36,7 @@ SPAWN_LEVELS = tuple(f"T-{t}" for t in SPAWN_T)  # names of the spawn levels, in
 class Demonstrator:
     """Jitted, batched viewpoint checks, expert rollouts and replays (one compile per shape)."""
 
-    def __init__(self, env_config: EnvConfig, max_actions: int, render_batch: int = 256, episode_batch: int = 16):
+    def __init__(self, env_config: EnvConfig, max_actions: int, render_batch: int = 256, episode_batch: int = 8):
         self.env = EQAEnv(env_config)
         self.max_actions = int(max_actions)
         self.render_batch = int(render_batch)
@@ -53,30 +53,27 @@ class Demonstrator:
 
         self._fractions = jax.jit(jax.vmap(fractions, in_axes=(None, 0, 0, 0)))
 
-        def demonstrate(scene, start, target):
+        def demonstrate(scene, clear, start, target):
+            plan = plan_path(scene, clear, start, target, physics, L)
             ep = make_episode(scene, start, target[:2])
             st = env.reset(jax.random.key(0), scene, ep)
 
-            def body(carry, _):
-                st, arrived, done = carry
-                pose = st.pose
-                a, arrived = viewpoint_expert_action(scene, st.target, pose, target[2], arrived, physics)
-                nxt = env.transition(st, a)
-                nxt = jax.tree_util.tree_map(lambda o, nw: jnp.where(done, o, nw), st, nxt)
-                return (nxt, arrived, done | (a == STOP)), (pose, jnp.where(done, -1, a))
+            def body(st, a):
+                nxt = env.transition(st, jnp.maximum(a, 0))
+                return jax.tree_util.tree_map(lambda o, nw: jnp.where(a < 0, o, nw), st, nxt), st.pose
 
-            (final, _, done), (poses, actions) = jax.lax.scan(
-                body, (st, jnp.bool_(False), jnp.bool_(False)), None, length=L)
-            n = jnp.sum(actions >= 0)
+            final, poses = jax.lax.scan(body, st, plan.actions)
+            n = plan.n_actions
             poses = jnp.concatenate([poses, final.pose[None]])
             # spawn T: the pose T actions before the stop action (index n - 1 of `poses`)
             idx = n - 1 - jnp.asarray(SPAWN_T)
             spawn = poses[jnp.clip(idx, 0)]
             d0 = jax.vmap(lambda p: geodesic_distance(final.target, p[:2]))(spawn)
             d_start = geodesic_distance(final.target, start[:2])
-            return actions, poses, n, done, spawn, idx >= 0, d0, d_start
+            return plan.actions, poses, n, plan.found, spawn, idx >= 0, d0, d_start, plan.overflow
 
-        self._demonstrate = jax.jit(jax.vmap(demonstrate, in_axes=(None, 0, 0)))
+        self._demonstrate = jax.jit(lambda scene, starts, targets: jax.vmap(
+            demonstrate, in_axes=(None, None, 0, 0))(scene, clearance_field(scene), starts, targets))
 
         def replay(scene, start, target, actions):
             ep = make_episode(scene, start, target[:2])
@@ -116,14 +113,20 @@ class Demonstrator:
         return out
 
     def demonstrate(self, scene, starts, targets) -> dict:
+        """Expert paths from starts (N, 3) to target viewpoints (N, 3). The searches of a batch run in
+        lockstep until its longest is done, so batches group pairs of similar straight-line distance
+        (the order changes no path)."""
         starts, targets = np.asarray(starts, np.float32), np.asarray(targets, np.float32)
+        order = np.argsort(np.linalg.norm(starts[:, :2] - targets[:, :2], axis=1), kind="stable")
         B = self.episode_batch
         parts = []
         for i, j in self._chunks(len(starts), B):
-            r = self._demonstrate(scene, self._pad(starts[i:j], B), self._pad(targets[i:j], B))
+            r = self._demonstrate(scene, self._pad(starts[order[i:j]], B), self._pad(targets[order[i:j]], B))
             parts.append([np.asarray(x)[: j - i] for x in r])
-        keys = ("actions", "poses", "n_actions", "stopped", "spawn_pose", "spawn_valid", "spawn_d0", "d_start")
-        return {k: np.concatenate([p[n] for p in parts]) for n, k in enumerate(keys)}
+        keys = ("actions", "poses", "n_actions", "stopped", "spawn_pose", "spawn_valid", "spawn_d0", "d_start",
+                "overflow")
+        back = np.argsort(order)
+        return {k: np.concatenate([p[n] for p in parts])[back] for n, k in enumerate(keys)}
 
     def replay(self, scene, starts, targets, actions) -> np.ndarray:
         """Final pose (N, 3) after replaying each padded action sequence (-1 = no action) from its start."""

@@ -155,6 +155,8 @@ def process_house(cfg: DataConfig, seed: int, index: int) -> dict:
     ok = path["stopped"] & seen & near
     counts["expert_attempts"] = len(kept)
     counts["expert_failed"] = int((~ok).sum())
+    counts["expert_no_path"] = int((~path["stopped"]).sum())
+    counts["expert_search_overflow"] = int(path["overflow"].sum())
     sel = np.flatnonzero(ok)
     keep_q = [kept[i] for i in sel]
     L = cfg.max_actions

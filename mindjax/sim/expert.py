@@ -1,62 +1,197 @@
-"""A geodesic expert: primitive actions that follow the shortest path to a target.
+"""The minimum-action expert: shortest paths in number of actions over the env's own action lattice.
 
-At each step the expert looks at the points one forward move ahead in each
-heading reachable by whole turns (yaw + k * 9 degrees), takes the heading whose
-point is closest to the target along the navigation grid, and turns towards
-it, or walks forward once it faces it; it stops within `stop_radius` of the
-target. Pure JAX: it runs inside `lax.scan` beside `env.step`.
+    clear = clearance_field(scene)                                    # once per house
+    plan = plan_path(scene, clear, start_pose, target_pose, physics, max_actions)
+    plan.actions                                                      # (max_actions,) moves, stop, then -1
+
+The lattice is the env's: a node is an exact pose (x, y, yaw) reached from the
+start by forward 0.25 m / turn +-9 degree actions. `plan_path` runs a forward
+breadth-first search from the *real* start pose: every stored pose is the exact
+result of its action sequence (turns change only yaw, a forward adds 0.25 m along
+the heading), so the path replays as planned wherever the physics meets no
+obstacle. Poses are de-duplicated in bins (navigation-grid cell x 40 yaw bins of
+9 degrees): the first pose to reach a bin is kept, later ones are dropped, which
+keeps the search a finite BFS (one `lax.while_loop` step per action of depth) and
+its frontier at most `frontier` poses. Among poses reaching a bin in the same
+layer the one whose path switched fewest times between forwards and turns wins
+(so paths turn in one go and walk straight runs), then the one made by a
+forward, then the one from the earlier frontier slot.
+
+A forward is allowed when the point it ends at and its midpoint lie in free grid
+cells and keep `clearance` metres from every box footprint (the clearance field
+read bilinearly; by default the collision sphere's radius, so that the physics
+carries out the planned move exactly), or only the body's radius within END_ZONE
+of the start or the target (tight starts and viewpoints are left and reached;
+the collision skin may touch there and move the agent by a few cm). The goal: a pose within `goal_radius` of the target position
+whose yaw bin is the target's (any yaw with `any_heading`); the path ends there
+with stop. Pure JAX with static shapes: it jits and vmaps over targets.
 """
 
 from __future__ import annotations
 
+import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from mindjax.scenes.arrays import SceneArrays
-from mindjax.scenes.navigation import DistanceField, cell_of, geodesic_distance
-from mindjax.sim.physics import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, PhysicsConfig, wrap_angle
+from mindjax.scenes.config import AGENT_TOP
+from mindjax.scenes.navigation import cell_of
+from mindjax.sim.physics import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, PhysicsConfig
+
+GOAL_RADIUS = 0.1  # m from the target position where the expert may stop
+END_ZONE = 0.5  # m around the start and the target where a forward needs only the body's radius
+FRONTIER = 8192  # poses per BFS layer (the static frontier size; overflow is reported)
 
 
-def is_free(scene: SceneArrays, xy) -> jax.Array:
-    """Is the navigation-grid cell under xy free?"""
-    ij = cell_of(xy, scene.grid_origin, scene.cell_size)
+@flax.struct.dataclass
+class Plan:
+    actions: jax.Array  # (L,) int32: the moves, then STOP, then -1 (all -1 when not found)
+    n_actions: jax.Array  # () int32: moves + the stop (0 when not found)
+    found: jax.Array  # () bool: a path to the goal within L - 1 moves exists on the lattice
+    overflow: jax.Array  # () bool: some layer had more than `frontier` new poses (then it may not be minimal)
+    frontier_peak: jax.Array  # () int32: the most new poses of one layer
+    end_pose: jax.Array  # (3,) the planned pose where it stops (exact lattice arithmetic)
+
+
+def clearance_field(scene: SceneArrays) -> jax.Array:
+    """(G, G) distance (m) from each grid cell centre to the nearest footprint of a box that
+    reaches into the agent's height range [0, AGENT_TOP) (1000 m when none does)."""
     n, m = scene.free.shape[-2:]
-    inside = (ij[0] >= 0) & (ij[0] < n) & (ij[1] >= 0) & (ij[1] < m)
-    return inside & scene.free[jnp.clip(ij[0], 0, n - 1), jnp.clip(ij[1], 0, m - 1)]
+    c = scene.grid_origin + (jnp.stack(jnp.meshgrid(jnp.arange(n), jnp.arange(m), indexing="ij"), -1) + 0.5) \
+        * scene.cell_size
+    bc, bh = scene.box_center, scene.box_half
+    reaches = scene.box_mask & (bc[:, 2] - bh[:, 2] < AGENT_TOP) & (bc[:, 2] + bh[:, 2] > 0.0)
+    gap = jnp.maximum(jnp.abs(c[:, :, None, :] - bc[None, None, :, :2]) - bh[None, None, :, :2], 0.0)
+    d = jnp.linalg.norm(gap, axis=-1)
+    # finite where no box reaches (the bilinear read multiplies by zero weights)
+    return jnp.min(jnp.where(reaches[None, None], d, 1e3), axis=-1).astype(jnp.float32)
 
 
-def expert_action(scene: SceneArrays, target: DistanceField, pose, physics: PhysicsConfig = PhysicsConfig(),
-                  stop_radius: float = 0.2) -> jax.Array:
-    """The expert's next action (0 forward, 1 left, 2 right, 3 stop) at `pose`."""
-    pose = jnp.asarray(pose, jnp.float32)
-    here = geodesic_distance(target, pose[:2])
-    step = jnp.float32(physics.forward_m)
-    turn = jnp.deg2rad(jnp.float32(physics.turn_deg))
-    n = int(round(360.0 / physics.turn_deg))
-    k = jnp.arange(n) - n // 2  # turns to the left (+) or right (-)
-    yaws = pose[2] + k * turn
-    ahead = pose[:2] + step * jnp.stack([jnp.cos(yaws), jnp.sin(yaws)], -1)
-    d = jax.vmap(lambda p: geodesic_distance(target, p))(ahead)
-    d = jnp.where(jax.vmap(lambda p: is_free(scene, p))(ahead), d, jnp.inf)
-    # prefer fewer turns among near-equal headings (ties within 1 cm)
-    score = d + 1e-3 * jnp.abs(k)
-    best = jnp.argmin(score)
-    kb = k[best]
-    act = jnp.where(kb == 0, FORWARD, jnp.where(kb > 0, TURN_LEFT, TURN_RIGHT))
-    # near the target, or when no step ahead gets closer, stop
-    done = (here <= stop_radius) | ~(d[best] < here)
-    return jnp.where(done, STOP, act).astype(jnp.int32)
+def _clearance_at(clear, origin, cell, xy):
+    """Bilinear read of the clearance field at points xy (..., 2)."""
+    n, m = clear.shape
+    u = (xy - origin) / cell - 0.5
+    i0 = jnp.floor(u).astype(jnp.int32)
+    f = u - i0
+    i = jnp.clip(i0[..., 0], 0, n - 2)
+    j = jnp.clip(i0[..., 1], 0, m - 2)
+    fx, fy = jnp.clip(f[..., 0], 0, 1), jnp.clip(f[..., 1], 0, 1)
+    return ((1 - fx) * (1 - fy) * clear[i, j] + fx * (1 - fy) * clear[i + 1, j]
+            + (1 - fx) * fy * clear[i, j + 1] + fx * fy * clear[i + 1, j + 1])
 
 
-def viewpoint_expert_action(scene: SceneArrays, target: DistanceField, pose, target_yaw, arrived,
-                            physics: PhysicsConfig = PhysicsConfig()) -> tuple[jax.Array, jax.Array]:
-    """The dataset's expert: walk with `expert_action` to the target's position; once it would
-    stop (`arrived`, carried between steps), turn in place to `target_yaw` and then stop.
-    Returns (action, arrived)."""
-    turn = float(np.deg2rad(physics.turn_deg))
-    a = expert_action(scene, target, pose, physics)
-    arrived = arrived | (a == STOP)
-    diff = wrap_angle(target_yaw - pose[2])
-    turn_a = jnp.where(jnp.abs(diff) <= turn / 2, STOP, jnp.where(diff > 0, TURN_LEFT, TURN_RIGHT))
-    return jnp.where(arrived, turn_a, a).astype(jnp.int32), arrived
+def _free_at(free, origin, cell, xy):
+    ij = cell_of(xy, origin, cell)
+    n, m = free.shape
+    inside = (ij[..., 0] >= 0) & (ij[..., 0] < n) & (ij[..., 1] >= 0) & (ij[..., 1] < m)
+    return inside & free[jnp.clip(ij[..., 0], 0, n - 1), jnp.clip(ij[..., 1], 0, m - 1)]
+
+
+def plan_path(scene: SceneArrays, clear, start_pose, target_pose, physics: PhysicsConfig = PhysicsConfig(),
+              max_actions: int = 200, clearance: float | None = None, goal_radius: float = GOAL_RADIUS,
+              any_heading: bool = False, frontier: int = FRONTIER) -> Plan:
+    """The minimum-action path from `start_pose` to `target_pose` (see the module docstring).
+
+    clear: `clearance_field(scene)`; clearance: metres a forward keeps from the boxes (default the
+    agent's collision radius, agent_radius + contact_skin); max_actions: the budget, stop included.
+    """
+    L, F = int(max_actions), int(frontier)
+    K = int(round(360.0 / physics.turn_deg))
+    if abs(K * physics.turn_deg - 360.0) > 1e-6:
+        raise ValueError(f"plan_path: turn_deg={physics.turn_deg} must divide 360 degrees")
+    need = jnp.float32(physics.agent_radius + physics.contact_skin if clearance is None else clearance)
+    free = jnp.asarray(scene.free, bool)
+    G0, G1 = free.shape
+    N = G0 * G1 * K
+    origin, cell = jnp.asarray(scene.grid_origin, jnp.float32), jnp.asarray(scene.cell_size, jnp.float32)
+    step, turn = jnp.float32(physics.forward_m), jnp.float32(np.deg2rad(physics.turn_deg))
+    start = jnp.asarray(start_pose, jnp.float32)
+    target = jnp.asarray(target_pose, jnp.float32)
+    k_target = jnp.mod(jnp.round(target[2] / turn).astype(jnp.int32), K)
+
+    def node_of(xy, k):
+        ij = jnp.clip(cell_of(xy, origin, cell), 0, jnp.array([G0 - 1, G1 - 1]))
+        return (ij[..., 0] * G1 + ij[..., 1]) * K + k
+
+    def at_goal(xy, k):
+        near = jnp.linalg.norm(xy - target[:2], axis=-1) <= goal_radius
+        return near if any_heading else near & (k == k_target)
+
+    loose = jnp.float32(physics.agent_radius)
+
+    def need_at(xy):
+        """The clearance a forward must keep at xy: `need`, but only the body's radius (the grid's own
+        margin) within END_ZONE of the start or the target, so that tight starts and viewpoints are
+        left and reached (there the collision skin may touch, moving the agent by a few cm)."""
+        ends = (jnp.linalg.norm(xy - start[:2], axis=-1) <= END_ZONE) | \
+               (jnp.linalg.norm(xy - target[:2], axis=-1) <= END_ZONE)
+        return jnp.where(ends, loose, need)
+
+    k0 = jnp.mod(jnp.round(start[2] / turn).astype(jnp.int32), K)
+    n0 = node_of(start[:2], k0)
+    # table[node]: -1 unseen; else the code of the move that first reached the bin, parent node * 4 + action
+    # (the start: N * 4); while a layer is resolved, the bidding candidates' values d * C + (C - 1 - index)
+    table = jnp.full((N,), -1, jnp.int32).at[n0].set(N * 4)
+    fr = dict(xy=jnp.zeros((F, 2), jnp.float32).at[0].set(start[:2]),
+              yaw=jnp.zeros((F,), jnp.float32).at[0].set(start[2]),
+              k=jnp.zeros((F,), jnp.int32).at[0].set(k0), node=jnp.zeros((F,), jnp.int32).at[0].set(n0),
+              valid=jnp.zeros((F,), bool).at[0].set(True),
+              # switches between forward and turning so far (capped), and whether the last move was a forward
+              switches=jnp.zeros((F,), jnp.int32), fwd=jnp.zeros((F,), bool))
+    C = 3 * F
+    S = 128  # switch counts are compared up to this (the bids stay below 2**31 for L < 1300)
+    act = jnp.repeat(jnp.array([FORWARD, TURN_LEFT, TURN_RIGHT], jnp.int32), F)
+    found0 = at_goal(start[:2], k0)
+    init = (jnp.int32(0), fr, table, found0, n0, found0, jnp.int32(1), start)
+
+    def body(c):
+        d, fr, table, _, _, _, peak, _ = c
+        d = d + 1
+        head = jnp.stack([jnp.cos(fr["yaw"]), jnp.sin(fr["yaw"])], -1)
+        ahead, mid = fr["xy"] + step * head, fr["xy"] + 0.5 * step * head
+        fwd_ok = (fr["valid"] & _free_at(free, origin, cell, ahead) & _free_at(free, origin, cell, mid)
+                  & (_clearance_at(clear, origin, cell, ahead) >= need_at(ahead))
+                  & (_clearance_at(clear, origin, cell, mid) >= need_at(mid)))
+        xy = jnp.concatenate([ahead, fr["xy"], fr["xy"]])
+        yaw = jnp.concatenate([fr["yaw"], fr["yaw"] + turn, fr["yaw"] - turn])
+        kl, kr = jnp.mod(fr["k"] + 1, K), jnp.mod(fr["k"] - 1, K)
+        k = jnp.concatenate([fr["k"], kl, kr])
+        base = fr["node"] - fr["k"]
+        node = jnp.concatenate([node_of(ahead, fr["k"]), base + kl, base + kr])
+        ok = jnp.concatenate([fwd_ok, fr["valid"], fr["valid"]]) & (table[node] < 0)
+        is_fwd = act == FORWARD
+        first = d == 1
+        switches = jnp.tile(fr["switches"], 3) + (~first & (jnp.tile(fr["fwd"], 3) != is_fwd))
+        # of the candidates for one unseen bin, the one with the fewest switches between forward and
+        # turning wins (straight runs), then the lowest index (forwards come first)
+        value = (d * S + (S - 1 - jnp.minimum(switches, S - 1))) * C + (C - 1 - jnp.arange(C, dtype=jnp.int32))
+        table = table.at[jnp.where(ok, node, N)].max(value, mode="drop")
+        win = ok & (table[node] == value)
+        table = table.at[jnp.where(win, node, N)].set(jnp.tile(fr["node"], 3) * 4 + act, mode="drop")
+        goal = win & at_goal(xy, k)
+        g = jnp.argmax(goal)
+        count = jnp.sum(win)
+        (idx,) = jnp.nonzero(win, size=F, fill_value=0)
+        nfr = dict(xy=xy[idx], yaw=yaw[idx], k=k[idx], node=node[idx], valid=jnp.arange(F) < count,
+                   switches=switches[idx], fwd=is_fwd[idx])
+        found = jnp.any(goal)
+        done = found | (count == 0) | (d >= L - 1)
+        end = jnp.concatenate([xy[g], yaw[g][None]])
+        return d, nfr, table, found, node[g], done, jnp.maximum(peak, count), end
+
+    d, _, table, found, goal_node, _, peak, end = jax.lax.while_loop(lambda c: ~c[5], body, init)
+
+    def back(i, c):
+        node, acts = c
+        code = table[node]
+        live = i < d
+        acts = acts.at[jnp.where(live, d - 1 - i, L)].set(code % 4, mode="drop")
+        return jnp.where(live, code // 4, node), acts
+
+    _, acts = jax.lax.fori_loop(0, L, back, (goal_node, jnp.full((L,), -1, jnp.int32)))
+    acts = acts.at[d].set(STOP, mode="drop")
+    acts = jnp.where(found, acts, -1)
+    overflow = peak > F
+    return Plan(actions=acts, n_actions=jnp.where(found, d + 1, 0).astype(jnp.int32), found=found,
+                overflow=overflow, frontier_peak=peak, end_pose=jnp.where(found, end, start))

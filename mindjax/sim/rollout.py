@@ -8,7 +8,8 @@ import jax
 import jax.numpy as jnp
 
 from mindjax.sim.env import EQAEnv, State
-from mindjax.sim.expert import expert_action
+from mindjax.sim.expert import Plan, clearance_field, plan_path
+from mindjax.sim.physics import STOP
 
 
 class Transition(NamedTuple):
@@ -36,12 +37,27 @@ def rollout(env: EQAEnv, policy: Callable[[State, jax.Array], jax.Array], state:
     return final, traj
 
 
-def expert_policy(env: EQAEnv):
-    """The geodesic expert as a policy for `rollout`."""
+def expert_plan(env: EQAEnv, state: State, target_yaw=None, max_actions: int | None = None) -> Plan:
+    """The minimum-action expert's plan (`mindjax.sim.expert.plan_path`) from the state's pose to its
+    target position (`state.target.target`), ending at heading `target_yaw`, or at any heading when it
+    is None; `max_actions` (stop included) defaults to the env's."""
+    L = env.config.max_actions if max_actions is None else int(max_actions)
+    target = jnp.concatenate([state.target.target, jnp.zeros((1,)) if target_yaw is None
+                              else jnp.asarray(target_yaw, jnp.float32).reshape(1)])
+    return plan_path(state.scene, clearance_field(state.scene), state.pose, target, env.config.physics, L,
+                     any_heading=target_yaw is None)
+
+
+def expert_policy(plan: Plan):
+    """A plan's actions as a policy for `rollout` (the action of step `info["steps"]`; stop after
+    the plan's end, and at once when no path was found)."""
+    L = plan.actions.shape[-1]
 
     def policy(state: State, key):
         del key
-        return expert_action(state.scene, state.target, state.pose, env.config.physics)
+        t = state.info["steps"]
+        a = plan.actions[jnp.clip(t, 0, L - 1)]
+        return jnp.where((t < L) & (a >= 0), a, STOP).astype(jnp.int32)
 
     return policy
 

@@ -7,8 +7,8 @@ A batch of B episodes (different houses, questions and spawns) is stepped in loc
 inactive, `traj.active` is False there). The agent's answer is the QA model's, called on the
 frames the agent saw when it stopped (or ran out of actions). The same function drives the
 a2c and reinforce stages (sampling) and evaluation (greedy), and a scripted navigator
-(`driver="expert"`, the dataset's expert: walk to the viewpoint, turn to its heading, stop;
-`"random"`; `"forward"`) can take the navigator's place.
+(`driver="expert"`, the dataset's expert: its stored minimum-action path from the spawn on, to
+the viewpoint's position and heading, then stop; `"random"`; `"forward"`) can take the navigator's place.
 
 Rewards per step (paper Sec. 4.4; each switched by RewardConfig):
   r_p  progressive: the env's geodesic Dist(s_t) - Dist(s_t+1)
@@ -26,10 +26,10 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from mindjax.data.expert import SPAWN_T
 from mindjax.data.loader import Batch
 from mindjax.models.navigator import STOP
 from mindjax.sim.env import EQAEnv, make_episode
-from mindjax.sim.expert import viewpoint_expert_action
 from mindjax.train.agent import Agent
 from mindjax.train.rewards import RewardConfig, final_reward, planned_reward
 
@@ -43,7 +43,8 @@ class Episodes:
     scene: object  # SceneArrays (B, ...)
     start_pose: jax.Array  # (B, 3)
     target_xy: jax.Array  # (B, 2)
-    target_yaw: jax.Array  # (B,) heading of the target viewpoint (the expert driver turns to it)
+    target_yaw: jax.Array  # (B,) heading of the target viewpoint
+    expert_actions: jax.Array  # (B, L) the dataset's expert actions from the spawn on (its stop, then -1)
     tokens: jax.Array  # (B, L)
     token_mask: jax.Array  # (B, L)
     answer: jax.Array  # (B,)
@@ -55,11 +56,18 @@ def spawn_episodes(batch: Batch, level, room=None) -> Episodes:
     """Episodes from a loader Batch, starting at spawn `level` (B,) int (0 T-10, 1 T-30, 2 T-50).
     An item whose spawn at that level is missing (its path is too short) is not valid."""
     level = jnp.asarray(level, jnp.int32)
+    # spawn T is the pose T actions before the path's stop: the expert's actions from there on
+    n = jnp.sum(batch.action_mask, axis=1)
+    L = batch.actions.shape[1]
+    t = jnp.asarray(SPAWN_T, jnp.int32)[level]
+    at = n[:, None] - 1 - t[:, None] + jnp.arange(L)[None]
+    tail = jnp.take_along_axis(batch.actions, jnp.clip(at, 0, L - 1), axis=1)
+    expert = jnp.where((at >= 0) & (at < n[:, None]), tail, -1).astype(jnp.int32)
     start = jnp.take_along_axis(batch.spawn_pose, level[:, None, None], axis=1)[:, 0]
     ok = jnp.take_along_axis(batch.spawn_valid, level[:, None], axis=1)[:, 0]
     room = jnp.full(level.shape, -1, jnp.int32) if room is None else jnp.asarray(room, jnp.int32)
     return Episodes(scene=batch.scene, start_pose=start, target_xy=batch.target_pose[:, :2],
-                    target_yaw=batch.target_pose[:, 2], tokens=batch.tokens,
+                    target_yaw=batch.target_pose[:, 2], expert_actions=expert, tokens=batch.tokens,
                     token_mask=batch.token_mask, answer=batch.answer, room=room, valid=batch.valid & ok)
 
 
@@ -109,7 +117,6 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     T = env.config.max_actions
     B = episodes.start_pose.shape[0]
     planned_on = rewards.use_planned and agent.config.uses_mind and driver == "agent"
-    physics = env.config.physics
 
     k_reset, k_run = jax.random.split(key)
     ep = jax.vmap(make_episode)(episodes.scene, episodes.start_pose, episodes.target_xy)
@@ -118,13 +125,15 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     A = agent.config.qa.num_answers
 
     def body(carry, k):
-        st, ac, final_logits, arrived = carry
+        st, ac, final_logits = carry
         k_act, k_drv = jax.random.split(k)
         active = ~st.done
         scripted = None
-        if driver == "expert":  # the dataset's expert: to the viewpoint, then turn to its heading, stop
-            scripted, arrived = jax.vmap(lambda s, t, p, y, a: viewpoint_expert_action(s, t, p, y, a, physics))(
-                st.scene, st.target, st.pose, episodes.target_yaw, arrived)
+        if driver == "expert":  # the dataset's expert path from the spawn (stop once it has ended)
+            t = st.info["steps"]
+            La = episodes.expert_actions.shape[1]
+            a = jnp.take_along_axis(episodes.expert_actions, jnp.clip(t, 0, La - 1)[:, None], axis=1)[:, 0]
+            scripted = jnp.where((t < La) & (a >= 0), a, STOP).astype(jnp.int32)
         elif driver == "random":
             k1, k2 = jax.random.split(k_drv)
             scripted = jnp.where(jax.random.uniform(k1, (B,)) < p_stop, STOP, jax.random.randint(k2, (B,), 0, 3))
@@ -147,10 +156,10 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
                    stopped=nxt.info["terminated"] & active, steps=nxt.info["steps"])
         if record_frames:
             rec["rgb"] = st.obs.rgb
-        return (nxt, ac, final_logits, arrived), rec
+        return (nxt, ac, final_logits), rec
 
-    init = (state, agent.initial_carry((B,)), jnp.zeros((B, A), jnp.float32), jnp.zeros((B,), bool))
-    (_, _, final_logits, _), rec = jax.lax.scan(body, init, jax.random.split(k_run, T))
+    init = (state, agent.initial_carry((B,)), jnp.zeros((B, A), jnp.float32))
+    (_, _, final_logits), rec = jax.lax.scan(body, init, jax.random.split(k_run, T))
     n = jnp.max(jnp.where(rec["active"], rec["steps"], 0), axis=0)
     stopped = jnp.any(rec["stopped"], axis=0)
     correct = jnp.argmax(final_logits, -1) == episodes.answer
