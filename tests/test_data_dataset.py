@@ -197,6 +197,27 @@ def test_unknown_version_and_missing_manifest(tiny, tmp_path, capsys):
         load_dataset(bad)
 
 
+def test_version_1_datasets_are_refused_with_a_regenerate_message(tiny, tmp_path, capsys):
+    """A dataset of format version 1 (the old greedy expert's paths) is refused by name and version
+    with the command that regenerates it; `mindjax train` on it exits non-zero and writes nothing."""
+    old = str(tmp_path / "v1")
+    shutil.copytree(tiny, old)
+    m = json.load(open(os.path.join(old, "manifest.json")))
+    m["format_version"] = 1
+    json.dump(m, open(os.path.join(old, "manifest.json"), "w"))
+    with pytest.raises(DatasetError, match=r"manifest.json: dataset format version 1 is no longer read.*"
+                                           r"Regenerate it: mindjax data generate --preset tiny --out"):
+        load_dataset(old)
+    capsys.readouterr()
+    run = tmp_path / "run"
+    assert main(["train", "qa", "--data", old, "--run", str(run), "--steps", "1", "--quiet"]) != 0
+    err = capsys.readouterr().err
+    assert "format version 1" in err and "mindjax data generate" in err
+    assert not run.exists(), "nothing written"
+    assert main(["data", "stats", old]) != 0
+    assert "format version 1" in capsys.readouterr().err
+
+
 def test_stats_json(tiny, capsys):
     capsys.readouterr()
     assert main(["data", "stats", tiny, "--json"]) == 0

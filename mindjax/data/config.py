@@ -6,7 +6,7 @@ import dataclasses
 
 from mindjax.scenes.config import HouseConfig
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: minimum-action expert paths (1, the greedy expert's, is refused)
 SPLITS = ("train", "val", "test")
 
 

@@ -1,4 +1,4 @@
-"""The on-disk dataset format (version 1).
+"""The on-disk dataset format (version 2).
 
     DIR/manifest.json          format_version, generator config, seed, counts, sha256 + size of every file
     DIR/vocab.json             question and answer vocabularies
@@ -9,7 +9,10 @@
     DIR/<split>/q_*.npy        its questions (Q, ...): tokens, answers, targets, expert actions and poses, spawns
     DIR/<split>/questions.json question texts and answers, readable
 
-Frames are not stored; re-render them from poses with `mindjax.sim.camera.render`.
+Version 2 holds the minimum-action expert's paths (mindjax.sim.expert); a version-1 dataset
+(the old greedy expert's zig-zag paths that turned to the viewpoint's heading in place) is
+refused with the command that regenerates it. Frames are not stored; re-render them from
+poses with `mindjax.sim.camera.render`.
 Every file is written with plain `np.save` / sorted JSON, so a generation
 writes the same bytes every time. `load_dataset` checks the manifest and every
 file's size and sha256 before anything is read.
@@ -27,12 +30,15 @@ import numpy as np
 
 from mindjax.data.balance import answer_entropy, balance
 from mindjax.data.blindfold import blindfold_report
-from mindjax.data.config import FORMAT_VERSION, SPLITS, DataConfig
+from mindjax.data.config import FORMAT_VERSION, PRESETS, SPLITS, DataConfig
 from mindjax.data.questions import QUESTION_TYPES
 from mindjax.data.vocab import ANSWER_VOCAB, MAX_QUESTION_TOKENS, QUESTION_VOCAB
 
 MANIFEST = "manifest.json"
-KNOWN_VERSIONS = (1,)
+KNOWN_VERSIONS = (2,)
+# versions this mindjax once wrote but no longer reads, and why
+RETIRED_VERSIONS = {1: "its expert paths come from the old greedy expert (zig-zag walks that turn to the "
+                       "viewpoint's heading in place at the end); version 2 holds minimum-action paths"}
 SCENE_FIELDS = ("box_center", "box_half", "box_rgba", "box_is_wall", "box_object", "box_mask", "room_rect",
                 "room_type", "room_mask", "bounds", "wall_height", "free", "grid_origin", "cell_size", "n_boxes")
 QUESTION_FIELDS = ("house", "type", "tokens", "answer", "referent", "subject", "room", "target_pose",
@@ -193,6 +199,8 @@ def _report(out, cfg, results, text, ans, types, splits, bal, selected) -> dict:
         "blindfold": blind,
         "answer_entropy": entropy,
         "expert": {"attempts": int(attempts), "failed": int(failed),
+                   "no_path": int(counts.get("expert_no_path", 0)),
+                   "search_overflow": int(counts.get("expert_search_overflow", 0)),
                    "replay_success": round(1 - failed / attempts, 6) if attempts else None,
                    "path_length_histogram": {"edges": edges, "counts": hist.tolist()},
                    "path_length_mean": round(float(lengths.mean()), 3) if len(lengths) else None},
@@ -221,8 +229,15 @@ def read_manifest(path: str) -> dict:
         raise DatasetError(f"{mpath}: unreadable manifest ({e})") from None
     if not isinstance(m, dict) or "format_version" not in m or "files" not in m:
         raise DatasetError(f"{mpath}: not a dataset manifest (no format_version / files)")
-    if m["format_version"] not in KNOWN_VERSIONS:
-        raise DatasetError(f"{mpath}: format version {m['format_version']!r} is not known "
+    v = m["format_version"]
+    if v in RETIRED_VERSIONS:
+        cfg = m.get("config") if isinstance(m.get("config"), dict) else {}
+        name = cfg.get("preset") if cfg.get("preset") in PRESETS else "NAME"
+        raise DatasetError(f"{mpath}: dataset format version {v} is no longer read by this mindjax "
+                           f"(it reads {list(KNOWN_VERSIONS)}): {RETIRED_VERSIONS[v]}. Regenerate it: "
+                           f"mindjax data generate --preset {name} --out {path} --overwrite")
+    if v not in KNOWN_VERSIONS:
+        raise DatasetError(f"{mpath}: format version {v!r} is not known "
                            f"(this mindjax reads {list(KNOWN_VERSIONS)})")
     return m
 
