@@ -231,6 +231,23 @@ def test_stats_json(tiny, capsys):
     assert main(["data", "stats", tiny]) == 0
     text = capsys.readouterr().out
     assert "blindfold" in text and "expert path length" in text
+    assert "turns per forward" in text and "T-10: " in text and "within 0.3 m" in text
+    # the expert's path shape and the spawn distances, recomputed from the stored paths
+    ds = load_dataset(tiny)
+    acts = np.concatenate([ds[s].questions["actions"][ds[s].selected] for s in SPLITS]).astype(int)
+    n = np.concatenate([ds[s].questions["n_actions"][ds[s].selected] for s in SPLITS])
+    f = sum(((a[:k] == 0).sum()) for a, k in zip(acts, n))
+    t = sum((((a[:k] == 1) | (a[:k] == 2)).sum()) for a, k in zip(acts, n))
+    runs = sum(sum(1 for i in range(k) if a[i] == 0 and (i == 0 or a[i - 1] != 0)) for a, k in zip(acts, n))
+    ps = st["expert_path_shape"]
+    assert ps["turns_per_forward"] == pytest.approx(t / f, abs=1e-3)
+    assert ps["mean_forward_run"] == pytest.approx(f / runs, abs=1e-3)
+    for k, lvl in enumerate(("T-10", "T-30", "T-50")):
+        d0 = np.concatenate([ds[s].questions["spawn_d0"][ds[s].selected & ds[s].questions["spawn_valid"][:, k], k]
+                             for s in SPLITS])
+        r = st["spawn_d0"][lvl]
+        assert r["n"] == len(d0) and r["q50"] == pytest.approx(np.median(d0), abs=1e-3)
+        assert r["within_0.3m"] == pytest.approx((d0 <= 0.3).mean(), abs=1e-3)
     assert dataset_stats(tiny)["counts"]["train"]["questions"] == len(load_dataset(tiny)["train"])
 
 

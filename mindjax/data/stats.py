@@ -9,6 +9,29 @@ from mindjax.data.questions import QUESTION_TYPES
 from mindjax.data.storage import Dataset, load_dataset
 
 
+def path_shape(actions, n_actions) -> dict:
+    """Turns per forward and the mean length of the forward runs (maximal runs of consecutive forwards)
+    of expert paths: actions (Q, L) padded with -1, n_actions (Q,) with the stop."""
+    a = np.asarray(actions)
+    live = np.arange(a.shape[1])[None] < np.asarray(n_actions)[:, None]
+    fwd = (a == 0) & live
+    turns = ((a == 1) | (a == 2)) & live
+    starts = fwd & ~np.concatenate([np.zeros((len(a), 1), bool), fwd[:, :-1]], axis=1)
+    n_f, n_t, n_runs = int(fwd.sum()), int(turns.sum()), int(starts.sum())
+    return {"forwards": n_f, "turns": n_t, "turns_per_forward": round(n_t / n_f, 3) if n_f else None,
+            "mean_forward_run": round(n_f / n_runs, 3) if n_runs else None}
+
+
+def spawn_distances(d0, valid) -> dict:
+    """Per spawn level: quantiles 10/50/90 of d_0 (m, geodesic, spawn to target) and the share within 0.3 m."""
+    out = {}
+    for k, T in enumerate((10, 30, 50)):
+        x = np.asarray(d0)[:, k][np.asarray(valid)[:, k]]
+        out[f"T-{T}"] = ({"n": int(len(x)), **{f"q{q}": round(float(np.percentile(x, q)), 3) for q in (10, 50, 90)},
+                          "within_0.3m": round(float((x <= 0.3).mean()), 3)} if len(x) else {"n": 0})
+    return out
+
+
 def dataset_stats(ds: Dataset | str) -> dict:
     if isinstance(ds, str):
         ds = load_dataset(ds)
@@ -26,7 +49,8 @@ def dataset_stats(ds: Dataset | str) -> dict:
                   "spawns": {f"T-{T}": int((ds[s].questions["spawn_valid"][:, k] & ds[s].selected).sum())
                              for k, T in enumerate((10, 30, 50))}}
               for s in SPLITS}
-    sel_len = np.concatenate([ds[s].questions["n_actions"][ds[s].selected] for s in SPLITS])
+    sel = lambda f: np.concatenate([ds[s].questions[f][ds[s].selected] for s in SPLITS])  # noqa: E731
+    sel_len = sel("n_actions")
     return {
         "path": ds.path,
         "format_version": ds.manifest["format_version"],
@@ -42,6 +66,8 @@ def dataset_stats(ds: Dataset | str) -> dict:
         "answer_entropy": rep["answer_entropy"],
         "expert_path_length": {"histogram": rep["expert"]["path_length_histogram"],
                                "mean_selected": round(float(sel_len.mean()), 3) if len(sel_len) else None},
+        "expert_path_shape": path_shape(sel("actions"), sel_len),
+        "spawn_d0": spawn_distances(sel("spawn_d0"), sel("spawn_valid")),
         "dropped": rep["dropped"],
     }
 
@@ -71,6 +97,13 @@ def format_stats(st: dict) -> str:
     for lo, c in zip(h["edges"][:-1], h["counts"]):
         if c:
             lines.append(f"  {lo:4d}-{lo + 9:<4d} {c:6d} " + "#" * int(round(40 * c / peak)))
+    ps = st["expert_path_shape"]
+    lines += [f"  mean {st['expert_path_length']['mean_selected']} actions; turns per forward {ps['turns_per_forward']}, "
+              f"mean forward run {ps['mean_forward_run']} forwards", "",
+              "spawn distance d_0 to the target (m, geodesic): q10 / q50 / q90, share within 0.3 m"]
+    for lvl, r in st["spawn_d0"].items():
+        lines.append(f"  {lvl}: " + (f"{r['q10']} / {r['q50']} / {r['q90']}, {r['within_0.3m']} (n {r['n']})"
+                                     if r["n"] else "no spawns"))
     d = st["dropped"]
     lines += ["", f"dropped: no viewpoint {d['no_viewpoint']}, expert failed {d['expert_failed']}, "
                   f"balancing {d['balancing']}; path too short for " +
