@@ -1,7 +1,7 @@
 """The `mindjax` command.
 
     mindjax demo [--out DIR] [--seed S] [--steps N]
-        generate a house, walk the geodesic expert from a start to an object,
+        generate a house, walk the minimum-action expert from a start to an object,
         and write pictures: a top-down map with the path, a strip and a GIF of
         the egocentric frames, and summary.json.
 

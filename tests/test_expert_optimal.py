@@ -17,7 +17,7 @@ from mindjax.sim.expert import END_ZONE, GOAL_RADIUS, clearance_field, plan_path
 from mindjax.sim.physics import PhysicsConfig
 
 PHYS = PhysicsConfig()
-L = 120
+L = 200  # the dataset presets' budget
 TURN = np.deg2rad(PHYS.turn_deg)
 
 _plans = jax.jit(jax.vmap(lambda scene, clear, s, t: plan_path(scene, clear, s, t, PHYS, L),
