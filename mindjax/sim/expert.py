@@ -97,6 +97,10 @@ def plan_path(scene: SceneArrays, clear, start_pose, target_pose, physics: Physi
     agent's collision radius, agent_radius + contact_skin); max_actions: the budget, stop included.
     """
     L, F = int(max_actions), int(frontier)
+    if L < 1 or F < 1:
+        raise ValueError(f"plan_path: max_actions ({max_actions}) and frontier ({frontier}) must be positive")
+    if (L + 1) * 128 * 3 * F >= 2 ** 31:  # the layer's bids (see body) are int32
+        raise ValueError(f"plan_path: max_actions={L} x frontier={F} too large (need (L + 1) * 384 * F < 2**31)")
     K = int(round(360.0 / physics.turn_deg))
     if abs(K * physics.turn_deg - 360.0) > 1e-6:
         raise ValueError(f"plan_path: turn_deg={physics.turn_deg} must divide 360 degrees")
@@ -140,7 +144,7 @@ def plan_path(scene: SceneArrays, clear, start_pose, target_pose, physics: Physi
               # switches between forward and turning so far (capped), and whether the last move was a forward
               switches=jnp.zeros((F,), jnp.int32), fwd=jnp.zeros((F,), bool))
     C = 3 * F
-    S = 128  # switch counts are compared up to this (the bids stay below 2**31 for L < 1300)
+    S = 128  # switch counts are compared up to this
     act = jnp.repeat(jnp.array([FORWARD, TURN_LEFT, TURN_RIGHT], jnp.int32), F)
     found0 = at_goal(start[:2], k0)
     init = (jnp.int32(0), fr, table, found0, n0, found0, jnp.int32(1), start)
