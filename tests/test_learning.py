@@ -91,27 +91,33 @@ def test_imagery_predicts_held_out_codes_better_than_copying_the_present(learned
 
 
 def test_bc_beats_the_action_prior_on_held_out_paths(learned):
+    """Teacher-forced on what BC trains (segments from a fresh start 1 .. window actions before the
+    end of a path, to its stop), the planner's decisions on val beat the action prior: the label
+    frequencies of the planner's steps on train, in accuracy and in log-loss. (The navigator's
+    accuracy over all steps is no test: carrying the last action on, as an untrained controller
+    does, scores well on the expert's long straight runs and turns in place.)"""
     ds, cfg, agent, camera, params = learned
     L = int(ds.config.max_actions)
-    ctx = StageContext(agent, dataclasses.replace(cfg.bc, window=L, spawn="level", cache=False), camera, path_length=L)
+    ctx = StageContext(agent, dataclasses.replace(cfg.bc, cache=False), camera, path_length=L)
 
     @jax.jit
-    def accuracy(p, batch):  # teacher-forced, over whole paths (the window starts at the first action)
-        d = bc.prepare(ctx, p, batch, jax.random.key(0), {"level": jnp.int32(10 * L)})
-        _, m = bc.loss(ctx, p, d, {}, None)
-        return m["action_accuracy"] * jnp.sum(d["mask"]), d["actions"], d["mask"]
+    def decisions(p, batch, key):  # the expert's action, the planner's log-probs, where it chose
+        d = bc.prepare(ctx, p, batch, key, {"level": jnp.int32(10 * L)})
+        q = agent.encode_question(p, d["tokens"], d["token_mask"])
+        rep = agent.replay(p["navigator"], q, d["feats"], d["minds"], d["actions"])
+        return d["actions"], jax.nn.log_softmax(rep.planner_logits, -1), rep.planned & d["mask"]
 
-    counts = np.zeros(4)
-    for batch in _batches(ds, "train", 4):
-        b = batch["batch"]
-        counts += np.bincount(np.asarray(b.actions)[np.asarray(b.action_mask) & np.asarray(b.valid)[:, None]],
-                              minlength=4)[:4]
-    prior = int(np.argmax(counts))
-    hits = steps = prior_hits = 0
-    for batch in _batches(ds, "val", 3):
-        h, a, m = accuracy(params, batch)
-        a, m = np.asarray(a), np.asarray(m)
-        hits, steps, prior_hits = hits + float(h), steps + m.sum(), prior_hits + (a[m] == prior).sum()
-    acc, prior_acc = hits / steps, prior_hits / steps
-    # measured: 0.51 against the prior's 0.37 (200 updates of 16 paths; repeating the previous action: 0.56)
-    assert acc > prior_acc + 0.08, (acc, prior_acc)
+    labels = [np.asarray(a)[np.asarray(m)] for a, _, m in
+              (decisions(params, b, jax.random.key(i)) for i, b in enumerate(_batches(ds, "train", 8)))]
+    prior = np.bincount(np.concatenate(labels), minlength=4) / sum(map(len, labels))
+    hits = nll = prior_hits = prior_nll = n = 0
+    for i, batch in enumerate(_batches(ds, "val", 8) * 2):  # every val path, twice: two segments each
+        a, logp, m = (np.asarray(x) for x in decisions(params, batch, jax.random.key(100 + i)))
+        a, logp = a[m], logp[m]
+        hits, prior_hits = hits + (logp.argmax(-1) == a).sum(), prior_hits + (a == prior.argmax()).sum()
+        nll, prior_nll = nll - np.take_along_axis(logp, a[:, None], 1).sum(), prior_nll - np.log(prior[a]).sum()
+        n += len(a)
+    acc, prior_acc, nll, prior_nll = hits / n, prior_hits / n, nll / n, prior_nll / n
+    # measured on 209 planner steps: accuracy 0.50 against the prior's 0.37, log-loss 1.14 against
+    # 1.31 (200 updates of 16 segments); the untrained navigator: 0.34 and 1.38
+    assert acc > prior_acc + 0.06 and nll < prior_nll - 0.05, (acc, prior_acc, nll, prior_nll)

@@ -314,16 +314,21 @@ def test_a2c_value_loss_decreases_on_a_fixed_batch(ds, mind_run):
     # episodes and its sign with the advantages, and over the run's fresh batches of 4 episodes
     # not even the value loss falls reliably. What must fall is the critic's regression on fixed
     # episodes: one batch, the rollout's randomness fixed. The episodes then stay the same until
-    # the updated policy samples another action somewhere (after 4 to 10 updates at lr 1e-3,
+    # the updated policy samples another action somewhere (runs of 4 to 10 updates at lr 1e-3,
     # depending on the host's floating point); while they do, every update lowers the value loss.
     ms = _fixed_batch_updates(ds, mind_run, "a2c", th.run_config("mind"), 12)
     v = np.array([m["value_loss"] for m in ms])
     assert np.isfinite(v).all() and v[0] > 0
-    same = 1
-    while same < len(ms) and all(ms[same][k] == ms[0][k] for k in EPISODE_KEYS):
-        same += 1
-    assert same >= 3, f"the episodes changed after {same} updates"
-    assert (np.diff(v[:same]) < 0).all(), v.round(4).tolist()
+    # the longest run of consecutive updates that rolled out the same episodes (the first update
+    # may already flip a sample where the bc policy is near a decision boundary)
+    runs, start = [], 0
+    for i in range(1, len(ms) + 1):
+        if i == len(ms) or any(ms[i][k] != ms[start][k] for k in EPISODE_KEYS):
+            runs.append((start, i))
+            start = i
+    a, b = max(runs, key=lambda r: r[1] - r[0])
+    assert b - a >= 3, f"no 3 updates in a row rolled out the same episodes: {runs}"
+    assert (np.diff(v[a:b]) < 0).all(), (a, b, v.round(4).tolist())
 
 
 def test_rl_stages_move_the_policy_with_finite_metrics(mind_run):
