@@ -42,10 +42,13 @@ planned_reward_s = rollout - rollout without r_m}. Then one step's parts, each j
 batch B and called T times (unfused, one dispatch per call: estimates that need not add up to
 the rollout): `env.step`, `Agent.act` (perception CNN, the navigator, and for MIND the VAE
 encoder and the imagery LSTM+MDN step), the perception CNN and the VAE encoder alone,
-`Agent.answer` (the QA model, called at every step for the final answer), and for MIND the
-planned reward's `Agent.answer_with_mental_image` (VAE decode + perception CNN on the mental
-image + QA) and its VAE decode alone; `per_update_s` of a part = T * its ms per step,
-`share_of_update` divides that by the update time.
+`Agent.answer` (the QA model: the rollout calls it once, after the scan, for the final answer),
+and for MIND the planned reward's `Agent.answer_with_mental_image` (VAE decode + perception CNN
+on the mental image + QA; the rollout runs it after the scan at the planner steps only, batched:
+`mindjax.train.episodes.planned_rewards`) and its VAE decode alone; `per_update_s` of a part =
+T * its ms per step (for the last two, what calling them at every step would cost),
+`share_of_update` divides that by the update time; `parts_in_rollout` are the parts the rollout
+runs at every step.
 
 `compile_s` is the first call's wall time (trace + compile + one run; with JAX's persistent
 compilation cache, mindjax.cli.enable_compilation_cache, a rerun reads it from the cache). The
@@ -427,7 +430,7 @@ def per_step_parts(u: Update, env_only: EnvOnly, repeats):
     if agent.config.uses_mind:
         parts["vae_encode"] = (jax.jit(agent.code), (params, rgb))
         parts["planned_reward"] = (jax.jit(agent.answer_with_mental_image),
-                                   (params, carry1, out.imagined, b.tokens, b.token_mask))
+                                   (params, carry1.frames, carry1.frame_mask, out.imagined, b.tokens, b.token_mask))
         parts["vae_decode"] = (jax.jit(agent.mental_image), (params, out.imagined))
     runs = {}
     for name, (fn, a) in parts.items():
@@ -506,7 +509,7 @@ def bench_breakdown(u: Update, env_only: EnvOnly, args):
         "per_step_ms": parts,
         "per_update_s": {k: T * v / 1e3 for k, v in parts.items()},
         "share_of_update": {k: T * v / 1e3 / upd for k, v in parts.items()},
-        "parts_in_rollout": ["env_step", "act", "answer"] + (["planned_reward"] if "planned_reward" in parts else []),
+        "parts_in_rollout": ["env_step", "act"],
     }
     out["parts_sum_s"] = sum(out["per_update_s"][k] for k in out["parts_in_rollout"])
     return out

@@ -80,6 +80,51 @@ def test_replay_reproduces_a_sampled_rollout(mind_agent):
     assert np.abs(rec["minds"][1:]).max() > 0
 
 
+def test_planned_reward_after_the_rollout_is_the_per_step_one(mind_agent):
+    """r_m computed after a rollout at its planner steps only, in chunks (`planned_rewards`), equals
+    the per-step definition on the agent's own carry: at step t, the QA answer on the carry's last 4
+    frames plus the mental image of the imagined code, minus that on its last 5 frames. The answerer's
+    buffer rebuilt from the recorded features (`recent_frames`) is the carry's at every step."""
+    from mindjax.train.episodes import planned_rewards, recent_frames
+    from mindjax.train.rewards import planned_reward
+
+    agent, params, q = mind_agent
+    # an answerer that reads the frames strongly, so that the mental image moves its answer
+    qa = params["qa"]
+    params = {**params, "qa": {**qa, "image_proj": jax.tree_util.tree_map(lambda w: 30.0 * w, qa["image_proj"]),
+                               "classifier_out": jax.tree_util.tree_map(lambda w: 30.0 * w, qa["classifier_out"])}}
+    tokens = jax.random.randint(jax.random.key(11), (B, 6), 1, 20)
+    tmask = jnp.ones((B, 6), bool).at[0, 4:].set(False)
+    answer = jnp.array([0, 3, 6])
+    rgb = jax.random.uniform(jax.random.key(12), (T, B, 64, 64, 3))
+
+    @jax.jit
+    def per_step(params, key):
+        def body(carry, x):
+            k, frame = x
+            carry, out = agent.act(params, k, carry, frame, q)
+            logits = agent.answer(params, carry, tokens, tmask)
+            with_m = agent.answer_with_mental_image(params, carry.frames, carry.frame_mask, out.imagined, tokens, tmask)
+            return carry, dict(features=out.features, imagined=out.imagined, planned=out.policy.planned,
+                               logits=logits, r_m=planned_reward(with_m, logits, answer))
+
+        return jax.lax.scan(body, agent.initial_carry((B,)), (jax.random.split(key, T), rgb))[1]
+
+    rec = jax.device_get(per_step(params, jax.random.key(13)))
+    # the steps of running episodes: cut some episodes short, so the count is no multiple of B
+    where = np.asarray(rec["planned"]) & (np.arange(T)[:, None] < np.array([T, 7, 4])[None])
+    assert 2 * B < where.sum() < where.size and where.sum() % B and (~where).any()
+    got = jax.device_get(jax.jit(planned_rewards, static_argnums=0)(
+        agent, params, rec["features"], rec["imagined"], where, tokens, tmask, answer))
+    want = np.where(where, rec["r_m"], 0.0)
+    assert np.abs(want).max() > 1e-2  # the mental image moves the answer
+    np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-6)
+    t, b = np.meshgrid(np.arange(T), np.arange(B), indexing="ij")
+    frames, fmask = recent_frames(rec["features"], t.reshape(-1), b.reshape(-1), agent.config.qa.num_frames)
+    logits = agent.qa.answer(params["qa"], frames, fmask, tokens[b.reshape(-1)], tmask[b.reshape(-1)])
+    np.testing.assert_allclose(np.asarray(logits).reshape(rec["logits"].shape), rec["logits"], rtol=1e-4, atol=1e-5)
+
+
 def _expert_plan_reference(actions, max_repeats):
     """Where the planner chooses along an expert's actions (T, B), in plain Python: the first step,
     after a stop, after max_repeats repeats (all forced), and wherever the action changes."""

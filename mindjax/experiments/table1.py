@@ -65,6 +65,7 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, p
     exp.write("results.json", results)
     lines = ["## Navigation: d_delta (m, higher is better)", "", *table_markdown(rows, ("d_delta",)), "",
              "## Navigation: d_T (m, lower is better)", "", *table_markdown(rows, ("d_T",)), "",
+             "## Navigation: stop rate (episodes the navigator ended itself)", "", *table_markdown(rows, ("stop",)), "",
              "## QA accuracy", "", *table_markdown(rows, ("accuracy",)), "",
              "## The paper's claims", "", *claims_markdown(claims), "",
              "One pretraining run (seed 0) is shared by every navigator; the ± is the standard deviation "

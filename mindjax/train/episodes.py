@@ -4,15 +4,17 @@
 
 A batch of B episodes (different houses, questions and spawns) is stepped in lockstep for
 `env.config.max_actions` steps; an episode that has ended stays frozen (its later steps are
-inactive, `traj.active` is False there). The agent's answer is the QA model's, called on the
-frames the agent saw when it stopped (or ran out of actions). The same function drives the
+inactive, `traj.active` is False there). The agent's answer is the QA model's, called once
+after the scan on the frames the agent held when it stopped (or ran out of actions). The same function drives the
 a2c and reinforce stages (sampling) and evaluation (greedy), and a scripted navigator
 (`driver="expert"`, the dataset's expert: its stored minimum-action path from the spawn on, to
 the viewpoint's position and heading, then stop; `"random"`; `"forward"`) can take the navigator's place.
 
 Rewards per step (paper Sec. 4.4; each switched by RewardConfig):
   r_p  progressive: the env's geodesic Dist(s_t) - Dist(s_t+1)
-  r_m  planned (MIND only, at planner steps): P(o* | 4 frames + M_t) - P(o* | 5 frames)
+  r_m  planned (MIND only, at planner steps): P(o* | 4 frames + M_t) - P(o* | 5 frames),
+       computed after the scan from the recorded features and imagined codes, at the planner
+       steps only, batched (`planned_rewards`)
   r_f  final, at the episode's last step: 1 + lambda_f * max(N_max - n, 0) if the answer is right
 An episode that runs out of actions ends there too (the agent answers then): N_max is part of
 the task, so the last step is terminal for the advantage estimates, never bootstrapped.
@@ -121,10 +123,9 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     ep = jax.vmap(make_episode)(episodes.scene, episodes.start_pose, episodes.target_xy)
     state = jax.vmap(env.reset)(jax.random.split(k_reset, B), episodes.scene, ep)
     q = agent.encode_question(params, episodes.tokens, episodes.token_mask)
-    A = agent.config.qa.num_answers
 
     def body(carry, k):
-        st, ac, final_logits = carry
+        st, ac = carry
         k_act, k_drv = jax.random.split(k)
         active = ~st.done
         scripted = None
@@ -139,36 +140,77 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
         elif driver == "forward":
             scripted = jnp.zeros((B,), jnp.int32)
         ac, out = agent.act(params, k_act, ac, st.obs.rgb, q, greedy=greedy, action=scripted)
-        logits = agent.answer(params, ac, episodes.tokens, episodes.token_mask)
-        if planned_on:
-            with_m = agent.answer_with_mental_image(params, ac, out.imagined, episodes.tokens, episodes.token_mask)
-            r_m = jnp.where(out.policy.planned & active, planned_reward(with_m, logits, episodes.answer, rewards), 0.0)
-        else:
-            r_m = jnp.zeros((B,), jnp.float32)
         nxt = jax.vmap(env.step)(st, out.action)
         done = nxt.done & active
         r_p = jnp.where(active, nxt.reward, 0.0) if rewards.use_progressive else jnp.zeros((B,), jnp.float32)
-        final_logits = jnp.where(done[:, None], logits, final_logits)
         rec = dict(features=out.features, minds=out.mind, actions=out.action, planned=out.policy.planned & active,
-                   active=active, done=done, r_p=r_p, r_m=r_m,
+                   active=active, done=done, r_p=r_p,
                    values=out.policy.value, poses=nxt.pose, dist=nxt.info["dist_to_target"], imagined=out.imagined,
                    stopped=nxt.info["terminated"] & active, steps=nxt.info["steps"])
         if record_frames:
             rec["rgb"] = st.obs.rgb
-        return (nxt, ac, final_logits), rec
+        return (nxt, ac), rec
 
-    init = (state, agent.initial_carry((B,)), jnp.zeros((B, A), jnp.float32))
-    (_, _, final_logits), rec = jax.lax.scan(body, init, jax.random.split(k_run, T))
+    init = (state, agent.initial_carry((B,)))
+    _, rec = jax.lax.scan(body, init, jax.random.split(k_run, T))
     n = jnp.max(jnp.where(rec["active"], rec["steps"], 0), axis=0)
     stopped = jnp.any(rec["stopped"], axis=0)
+    # the answer: the QA model on the frames the agent held when its episode ended (zeros if it never did)
+    ended = jnp.any(rec["done"], axis=0)
+    frames, fmask = recent_frames(rec["features"], jnp.argmax(rec["done"], axis=0), jnp.arange(B),
+                                  agent.config.qa.num_frames)
+    final_logits = jnp.where(ended[:, None], agent.qa.answer(params["qa"], frames, fmask, episodes.tokens,
+                                                             episodes.token_mask), 0.0)
     correct = jnp.argmax(final_logits, -1) == episodes.answer
+    r_m = (planned_rewards(agent, params, rec["features"], rec["imagined"], rec["planned"], episodes.tokens,
+                           episodes.token_mask, episodes.answer, rewards)
+           if planned_on else jnp.zeros((T, B), jnp.float32))
     r_f = jnp.where(rec["done"], final_reward(correct, n, rewards)[None], 0.0)
     return Trajectory(
         features=rec["features"], minds=rec["minds"], actions=rec["actions"], planned=rec["planned"],
-        active=rec["active"], done=rec["done"], r_p=rec["r_p"], r_m=rec["r_m"], r_f=r_f,
+        active=rec["active"], done=rec["done"], r_p=rec["r_p"], r_m=r_m, r_f=r_f,
         values=rec["values"], poses=jnp.concatenate([state.pose[None], rec["poses"]], 0),
         dist=jnp.concatenate([state.info["dist_to_target"][None], rec["dist"]], 0), imagined=rec["imagined"],
         final_logits=final_logits, n_actions=n, stopped=stopped, correct=correct, rgb=rec.get("rgb"))
+
+
+def recent_frames(features, t, b, num_frames: int):
+    """The answerer's frame buffer after step t of episode b: features (T, B, F) of steps
+    t - num_frames + 1 .. t, oldest first, with their mask (False before step 0): what the agent's
+    carry holds then (`Agent.act` pushes each step's features). t, b (N,) int -> (N, K, F), (N, K)."""
+    steps = t[:, None] - (num_frames - 1) + jnp.arange(num_frames)
+    return features[jnp.clip(steps, 0), b[:, None]], steps >= 0
+
+
+def planned_rewards(agent: Agent, params: dict, features, imagined, where, tokens, token_mask, answer,
+                    rewards: RewardConfig = RewardConfig()) -> jax.Array:
+    """r_m (T, B) of a rollout, computed after it, only at the steps `where` (T, B) holds (the
+    planner's steps of running episodes; 0 elsewhere): the mental image of that step's imagined
+    code (VAE decode + perception CNN) with the last 4 frames, against the last 5 frames.
+    features (T, B, F) and imagined (T, B, D): the rollout's; tokens, token_mask (B, L), answer (B,).
+
+    The steps are gathered into chunks of B and a loop runs over as many chunks as they fill, so
+    the decode and the encode run once per planner step, batched, rather than for every env at
+    every step inside the rollout's scan. The same values as computing it at every step and
+    masking (a test)."""
+    T, B = where.shape
+    N, K = T * B, agent.config.qa.num_frames
+    count = jnp.sum(where)
+    (idx,) = jnp.nonzero(where.reshape(-1), size=N + B, fill_value=0)  # padded by one chunk
+
+    def chunk(i, r):
+        sel = jax.lax.dynamic_slice(idx, (i * B,), (B,))
+        t, b = sel // B, sel % B
+        frames, fmask = recent_frames(features, t, b, K)
+        tok, tmask = tokens[b], token_mask[b]
+        logits = agent.qa.answer(params["qa"], frames, fmask, tok, tmask)
+        with_m = agent.answer_with_mental_image(params, frames, fmask, imagined[t, b], tok, tmask)
+        live = i * B + jnp.arange(B) < count
+        return r.at[jnp.where(live, sel, N)].set(planned_reward(with_m, logits, answer[b], rewards),
+                                                 mode="drop")
+
+    r = jax.lax.fori_loop(0, (count + B - 1) // B, chunk, jnp.zeros((N,), jnp.float32))
+    return r.reshape(T, B)
 
 
 def episode_summary(traj: Trajectory, valid) -> dict:
