@@ -5,8 +5,8 @@
 A batch of B episodes (different houses, questions and spawns) is stepped in lockstep for
 `env.config.max_actions` steps; an episode that has ended stays frozen (its later steps are
 inactive, `traj.active` is False there). The agent's answer is the QA model's, called once
-after the scan on the frames the agent held when it stopped (or ran out of actions). The same function drives the
-a2c and reinforce stages (sampling) and evaluation (greedy), and a scripted navigator
+after the scan on the frames the agent held when it stopped (or ran out of actions). The same
+function drives the a2c and reinforce stages (sampling) and evaluation (greedy), and a scripted navigator
 (`driver="expert"`, the dataset's expert: its stored minimum-action path from the spawn on, to
 the viewpoint's position and heading, then stop; `"random"`; `"forward"`) can take the navigator's place.
 
