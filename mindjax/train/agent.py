@@ -38,7 +38,7 @@ from mindjax.models import (
     QAModel, QuestionConfig, QuestionEncoder, VAEConfig, with_mental_image,
 )
 from mindjax.models import imagery as imagery_lib
-from mindjax.models.navigator import STOP, PolicyCarry, PolicyOutput
+from mindjax.models.navigator import PolicyCarry, PolicyOutput
 
 VARIANTS = ("pacman", "mind", "blindfold")
 MODEL_NAMES = ("perception", "vae", "imagery", "question", "navigator", "qa")
