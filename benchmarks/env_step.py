@@ -40,7 +40,8 @@ with contextlib.redirect_stdout(sys.stderr):  # mujoco.mjx prints warp import no
 
     from mindjax.scenes.house import generate_house
     from mindjax.sim.env import EnvConfig, EQAEnv, make_episode
-    from mindjax.sim.physics import FORWARD, TURN_LEFT, TURN_RIGHT, PhysicsConfig
+    from mindjax.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+    from mindjax.sim.physics import PhysicsConfig
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from _common import environment, median_seconds, write_json  # noqa: E402

@@ -108,7 +108,7 @@ from mindjax.data.expert import SPAWN_LEVELS
 from mindjax.data.storage import load_dataset
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import make_episode
-from mindjax.sim.physics import FORWARD, TURN_LEFT, TURN_RIGHT
+from mindjax.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from mindjax.train import rl
 from mindjax.train.agent import Agent
 from mindjax.train.config import load_config

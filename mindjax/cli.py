@@ -36,6 +36,8 @@ import os
 import sys
 import time
 
+from mindjax.actions import STOP
+
 
 def enable_compilation_cache():
     """JAX's persistent compilation cache, so a second run skips recompiling."""
@@ -112,7 +114,7 @@ def cmd_demo(args) -> int:
         "boxes": house.n_boxes, "target": what, "actions": int(n),
         "action_counts": {k: int((traj.action[:n] == i).sum()) for i, k in enumerate(names)},
         "d_0": float(np.asarray(traj.dist_to_target[0]) + np.asarray(traj.reward[0])) if n else None,
-        "d_T": float(traj.dist_to_target[n - 1]), "stopped": bool(traj.done[:n].any() and traj.action[n - 1] == 3),
+        "d_T": float(traj.dist_to_target[n - 1]), "stopped": bool(traj.done[:n].any() and traj.action[n - 1] == STOP),
         "resolution": f"{args.resolution}x{args.resolution}", "wall_s": round(time.time() - t0, 2),
         "files": ["topdown.png", "frames.png", "episode.gif"],
     }

@@ -18,7 +18,8 @@ from mindjax.scenes.house import generate_house
 from mindjax.scenes.navigation import distance_field, geodesic_distance
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import AutoResetWrapper, EnvConfig, Episode, EQAEnv, make_episode
-from mindjax.sim.physics import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, PhysicsConfig
+from mindjax.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from mindjax.sim.physics import PhysicsConfig
 
 B = 8  # houses per batch, all different
 E = 3  # episodes per house in the auto-reset pool

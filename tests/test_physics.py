@@ -21,7 +21,8 @@ from hypothesis.extra import numpy as hnp
 from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.scenes.config import AGENT_RADIUS, AGENT_TOP, CONTACT_SKIN
 from mindjax.scenes.house import generate_house
-from mindjax.sim.physics import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Physics, PhysicsConfig, wrap_angle
+from mindjax.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from mindjax.sim.physics import Physics, PhysicsConfig, wrap_angle
 from mindjax.sim.soak import make_walk, random_actions
 
 B = 8  # houses per batch

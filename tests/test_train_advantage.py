@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mindjax.train.advantage import MovingAverageBaseline, discounted_returns, gae, td_errors
+from mindjax.train.advantage import MovingAverageBaseline, discounted_returns, gae
 
 
 # ----------------------------------------------------------------------------- NumPy references
@@ -57,7 +57,6 @@ def ref_returns(r, last, term, trunc, gamma, nv):
 _gae = jax.jit(lambda r, v, l, te, tr, g, lam, nv: gae(r, v, l, te, tr, gamma=g, lam=lam, next_values=nv))
 _gae_default = jax.jit(lambda r, v, l, te, tr, g, lam: gae(r, v, l, te, tr, gamma=g, lam=lam))
 _ret = jax.jit(lambda r, te, tr, l, g, nv: discounted_returns(r, te, tr, l, gamma=g, next_values=nv))
-_td = jax.jit(lambda r, v, l, te, g: td_errors(r, v, l, te, gamma=g))
 
 
 @st.composite
@@ -112,7 +111,10 @@ def test_lambda_one_is_monte_carlo_minus_values(data):
 def test_lambda_zero_is_td_errors(data):
     r, v, _, last, term, trunc, gamma, _ = data
     adv, _ = _gae_default(r, v, last, term, trunc, gamma, np.float32(0.0))
-    np.testing.assert_allclose(adv, _td(r, v, last, term, gamma), rtol=1e-6, atol=1e-6)
+    # one-step TD errors in NumPy: r_t + gamma * (1 - terminated_t) * V(s_{t+1}) - V(s_t)
+    nxt = np.concatenate([v[1:], last[None]], axis=0)
+    td = r + gamma * (1.0 - term.astype(np.float32)) * nxt - v
+    np.testing.assert_allclose(adv, td, rtol=1e-5, atol=1e-5)
 
 
 def test_gamma_zero_is_reward_minus_value():

@@ -19,7 +19,7 @@ from mindjax.train.stage import StageContext, render_poses
 from mindjax.sim import CameraConfig
 
 import train_helpers as th
-from mindjax.models.navigator import STOP
+from mindjax.actions import STOP
 
 T, B = 12, 3
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mindjax.train.rewards import (
-    RewardConfig, answer_probability, final_reward, planned_reward, progressive_reward, total_reward,
+    RewardConfig, answer_probability, final_reward, planned_reward, progressive_reward,
 )
 
 
@@ -65,11 +65,6 @@ def test_planned_reward_hand_case():
     assert float(planned_reward(lm, lf, 0, RewardConfig(use_planned=False))) == 0.0
     with pytest.raises(ValueError, match="one shape"):
         planned_reward(jnp.zeros((2, 3)), jnp.zeros((2, 4)), jnp.zeros(2, jnp.int32))
-
-
-def test_total_reward_adds_final_only_at_the_last_step():
-    r = total_reward(jnp.array([0.25, -0.5]), jnp.array([0.125, 0.0]), jnp.array([2.0, 2.0]), jnp.array([False, True]))
-    np.testing.assert_allclose(r, [0.375, 1.5])
 
 
 def test_ablation_switches():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from mindjax import checks
 from mindjax.scenes.config import HouseConfig
 
 FORMAT_VERSION = 2  # 2: minimum-action expert paths (1, the greedy expert's, is refused)
@@ -29,40 +30,30 @@ class DataConfig:
     max_questions: int = 0  # keep at most this many balanced questions in all (0: no cap)
 
     def __post_init__(self):
-        def bad(f, why):
-            raise ValueError(f"DataConfig.{f}: {why} (got {getattr(self, f)!r})")
-
-        for f in ("n_houses", "max_actions", "frame_size", "candidates", "min_answers"):
-            v = getattr(self, f)
-            if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
-                bad(f, "must be a positive integer")
-        for f in ("max_per_type", "max_questions"):
-            v = getattr(self, f)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
-                bad(f, "must be an integer >= 0")
+        checks.positive_int(self, "n_houses", "max_actions", "frame_size", "candidates", "min_answers")
+        checks.non_negative_int(self, "max_per_type", "max_questions")
         if self.n_houses < 3:
-            bad("n_houses", "needs at least 3 houses (one per split)")
+            checks.bad(self, "n_houses", "needs at least 3 houses (one per split)")
         fr = self.split_fractions
         if len(fr) != 3 or any(not isinstance(x, (int, float)) or x <= 0 for x in fr) or abs(sum(fr) - 1) > 1e-6:
-            bad("split_fractions", "must be three positive fractions summing to 1")
+            checks.bad(self, "split_fractions", "must be three positive fractions summing to 1")
         if self.max_actions <= 50:
-            bad("max_actions", "must exceed 50 (the longest spawn, T-50)")
+            checks.bad(self, "max_actions", "must exceed 50 (the longest spawn, T-50)")
         for f in ("min_visible", "target_visible"):
             if not 0 < getattr(self, f) < 1:
-                bad(f, "must lie in (0, 1)")
+                checks.bad(self, f, "must lie in (0, 1)")
         if self.target_visible < self.min_visible:
-            bad("target_visible", f"must be >= min_visible={self.min_visible}")
+            checks.bad(self, "target_visible", f"must be >= min_visible={self.min_visible}")
         lo, hi = self.view_range
         if not 0 <= lo < hi:
-            bad("view_range", "must be (lo, hi) with 0 <= lo < hi")
+            checks.bad(self, "view_range", "must be (lo, hi) with 0 <= lo < hi")
         if not self.success_radius > 0:
-            bad("success_radius", "must be positive")
-        if not isinstance(self.balance, bool):
-            bad("balance", "must be a bool")
+            checks.bad(self, "success_radius", "must be positive")
+        checks.boolean(self, "balance")
         from mindjax.data.questions import QUESTION_TYPES
 
         if not isinstance(self.balance_types, tuple) or any(t not in QUESTION_TYPES for t in self.balance_types):
-            bad("balance_types", f"must be a tuple of question types from {list(QUESTION_TYPES)}")
+            checks.bad(self, "balance_types", f"must be a tuple of question types from {list(QUESTION_TYPES)}")
 
     @property
     def house_config(self) -> HouseConfig:

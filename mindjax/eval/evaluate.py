@@ -206,7 +206,6 @@ def fresh_eval_paths(run: str, base: str) -> tuple[str, str]:
 def write_eval(run: str, result: dict) -> tuple[str, str]:
     """Write `result` as RUN/eval/<split>-<nav stage>-<driver>[-N].json and .md (never overwriting)."""
     import json
-    import os
 
     from mindjax.eval.metrics import by_type_markdown, to_markdown
 

@@ -1,48 +1,16 @@
-"""Helpers shared by the model modules: config validation, key and input checks, batch flattening."""
+"""Helpers shared by the model modules: key and input checks, batch flattening, the upsampling layer
+(config fields are checked with `mindjax.checks`)."""
 
 from __future__ import annotations
 
 import functools
-from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-
-def bad(config: Any, field: str, why: str):
-    """Raise the ValueError of a config field: `<Config>.<field>: <why> (got <value>)`."""
-    raise ValueError(f"{type(config).__name__}.{field}: {why} (got {getattr(config, field)!r})")
-
-
-def positive_int(config: Any, *fields: str) -> None:
-    for f in fields:
-        v = getattr(config, f)
-        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-            bad(config, f, "must be a positive integer")
-
-
-def positive_ints(config: Any, field: str, min_len: int = 1, exact_len: int | None = None) -> None:
-    v = getattr(config, field)
-    if not isinstance(v, tuple) or any(isinstance(c, bool) or not isinstance(c, int) or c <= 0 for c in v):
-        bad(config, field, "must be a tuple of positive integers")
-    if exact_len is not None and len(v) != exact_len:
-        bad(config, field, f"must hold exactly {exact_len} entries")
-    if len(v) < min_len:
-        bad(config, field, f"must hold at least {min_len} entries")
-
-
-def positive_float(config: Any, *fields: str) -> None:
-    for f in fields:
-        v = getattr(config, f)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0:
-            bad(config, f, "must be a positive number")
-
-
-def one_of(config: Any, field: str, choices: Sequence[str]) -> None:
-    if getattr(config, field) not in choices:
-        bad(config, field, f"must be one of {list(choices)}")
+from mindjax import checks
 
 
 def require_key(key, where: str):
@@ -53,15 +21,10 @@ def require_key(key, where: str):
     return key
 
 
-def is_concrete(x) -> bool:
-    """True when x is a concrete value (not traced under jit/vmap/grad/scan)."""
-    return not isinstance(x, jax.core.Tracer)
-
-
 def check_finite(where: str, **arrays) -> None:
     """Outside jit, raise ValueError naming the first input that holds NaN or inf; inside jit a no-op."""
     for name, x in arrays.items():
-        if x is None or not is_concrete(x):
+        if x is None or not checks.is_concrete(x):
             continue
         a = np.asarray(x)
         if np.issubdtype(a.dtype, np.floating) and not np.all(np.isfinite(a)):

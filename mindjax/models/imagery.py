@@ -33,6 +33,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.models import _common as C
 
 _LOG_SQRT_2PI = 0.5 * float(jnp.log(2 * jnp.pi))
@@ -47,8 +48,8 @@ class ImageryConfig:
     min_scale: float = 1e-6  # added to ELU(x) + 1
 
     def __post_init__(self):
-        C.positive_int(self, "latent_dim", "hidden", "num_mixtures", "num_actions")
-        C.positive_float(self, "min_scale")
+        checks.positive_int(self, "latent_dim", "hidden", "num_mixtures", "num_actions")
+        checks.number(self, "min_scale")
 
 
 @flax.struct.dataclass
@@ -107,7 +108,7 @@ def sample(key, mix: Mixture, temperature: float = 1.0):
     """Draw m' (..., latent_dim): a component per dimension from softmax(logits / T), then
     mu + sigma * sqrt(T) * eps (the World-Models temperature). T = 1 samples the mixture itself."""
     C.require_key(key, "imagery.sample")
-    if C.is_concrete(temperature) and not float(temperature) > 0:
+    if checks.is_concrete(temperature) and not float(temperature) > 0:
         raise ValueError(f"imagery.sample: temperature must be > 0 (got {temperature!r})")
     kc, kn = jax.random.split(key)
     t = jnp.asarray(temperature, jnp.float32)

@@ -39,10 +39,10 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from mindjax import checks
+from mindjax.actions import NUM_ACTIONS, STOP
 from mindjax.models import _common as C
 
-NUM_ACTIONS = 4
-STOP = 3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,13 +61,13 @@ class NavigatorConfig:
     max_repeats: int = 5  # a planner action is carried out at most this many times in a row
 
     def __post_init__(self):
-        C.positive_int(self, "image_dim", "image_embed_dim", "question_dim", "mind_dim", "hidden", "input_dim", "action_embed_dim",
+        checks.positive_int(self, "image_dim", "image_embed_dim", "question_dim", "mind_dim", "hidden", "input_dim", "action_embed_dim",
                        "controller_hidden", "num_actions", "max_repeats")
         if not isinstance(self.use_mind, bool):
-            C.bad(self, "use_mind", "must be a bool")
-        C.one_of(self, "rnn", ("lstm", "gru"))
+            checks.bad(self, "use_mind", "must be a bool")
+        checks.one_of(self, "rnn", ("lstm", "gru"))
         if self.num_actions != NUM_ACTIONS:
-            C.bad(self, "num_actions", f"must be {NUM_ACTIONS} (forward, turn left, turn right, stop)")
+            checks.bad(self, "num_actions", f"must be {NUM_ACTIONS} (forward, turn left, turn right, stop)")
 
     @property
     def start_action(self) -> int:

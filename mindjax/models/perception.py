@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mindjax import checks
 from mindjax.models import _common as C
 from mindjax.scenes.catalogue import KIND_INDEX, OBJECT_NAMES
 
@@ -85,16 +86,16 @@ class PerceptionConfig:
     semantic_weight: float = 1.0
 
     def __post_init__(self):
-        C.positive_int(self, "image_size", "kernel", "num_classes")
-        C.positive_ints(self, "channels", exact_len=4)
+        checks.positive_int(self, "image_size", "kernel", "num_classes")
+        checks.positive_ints(self, "channels", exact_len=4)
         if self.image_size % 16:
-            C.bad(self, "image_size", "must be a multiple of 16 (4 stride-2 convolutions)")
-        C.positive_float(self, "depth_scale")
-        C.one_of(self, "upsample", C.UPSAMPLE_MODES)
+            checks.bad(self, "image_size", "must be a multiple of 16 (4 stride-2 convolutions)")
+        checks.number(self, "depth_scale")
+        checks.one_of(self, "upsample", C.UPSAMPLE_MODES)
         for f in ("rgb_weight", "depth_weight", "semantic_weight"):
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
-                C.bad(self, f, "must be a number >= 0")
+                checks.bad(self, f, "must be a number >= 0")
 
     @property
     def feature_positions(self) -> int:

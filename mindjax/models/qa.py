@@ -36,6 +36,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.models import _common as C
 from mindjax.models.question import QuestionConfig, QuestionModule
 
@@ -54,15 +55,15 @@ class QAConfig:
 
     def __post_init__(self):
         if not isinstance(self.question, QuestionConfig):
-            C.bad(self, "question", "must be a QuestionConfig")
-        C.positive_int(self, "image_dim", "image_positions", "num_frames", "hidden", "num_answers")
+            checks.bad(self, "question", "must be a QuestionConfig")
+        checks.positive_int(self, "image_dim", "image_positions", "num_frames", "hidden", "num_answers")
         if self.image_dim % self.image_positions:
-            C.bad(self, "image_dim", f"must be a multiple of image_positions={self.image_positions}")
+            checks.bad(self, "image_dim", f"must be a multiple of image_positions={self.image_positions}")
         if isinstance(self.dropout, bool) or not isinstance(self.dropout, (int, float)) or not 0 <= self.dropout < 1:
-            C.bad(self, "dropout", "must lie in [0, 1)")
+            checks.bad(self, "dropout", "must lie in [0, 1)")
         if not isinstance(self.use_vision, bool):
-            C.bad(self, "use_vision", "must be a bool")
-        C.one_of(self, "attention", ("spatial", "frame"))
+            checks.bad(self, "use_vision", "must be a bool")
+        checks.one_of(self, "attention", ("spatial", "frame"))
 
 
 class _QAModule(nn.Module):

@@ -20,6 +20,7 @@ import dataclasses
 import flax.linen as nn
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.models import _common as C
 
 
@@ -34,10 +35,10 @@ class QuestionConfig:
     pad_id: int = 0
 
     def __post_init__(self):
-        C.positive_int(self, "vocab_size", "max_len", "embed_dim", "hidden", "layers")
-        C.one_of(self, "kind", ("lstm", "bow"))
+        checks.positive_int(self, "vocab_size", "max_len", "embed_dim", "hidden", "layers")
+        checks.one_of(self, "kind", ("lstm", "bow"))
         if isinstance(self.pad_id, bool) or not isinstance(self.pad_id, int) or not 0 <= self.pad_id < self.vocab_size:
-            C.bad(self, "pad_id", f"must be an integer in [0, vocab_size={self.vocab_size})")
+            checks.bad(self, "pad_id", f"must be an integer in [0, vocab_size={self.vocab_size})")
 
 
 class QuestionModule(nn.Module):

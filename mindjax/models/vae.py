@@ -35,6 +35,7 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.models import _common as C
 
 
@@ -48,12 +49,12 @@ class VAEConfig:
     logvar_clip: float = 20.0  # |logvar| is soft-clipped to this (tanh), so exp(logvar) never overflows
 
     def __post_init__(self):
-        C.positive_int(self, "image_size", "latent_dim", "kernel")
-        C.positive_ints(self, "channels", exact_len=4)
+        checks.positive_int(self, "image_size", "latent_dim", "kernel")
+        checks.positive_ints(self, "channels", exact_len=4)
         if self.image_size % 16:
-            C.bad(self, "image_size", "must be a multiple of 16 (4 stride-2 convolutions)")
-        C.positive_float(self, "logvar_clip")
-        C.one_of(self, "upsample", C.UPSAMPLE_MODES)
+            checks.bad(self, "image_size", "must be a multiple of 16 (4 stride-2 convolutions)")
+        checks.number(self, "logvar_clip")
+        checks.one_of(self, "upsample", C.UPSAMPLE_MODES)
 
     @property
     def map_size(self) -> int:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+from mindjax import checks
 from mindjax.scenes.catalogue import ROOM_TYPES
 
 # The agent's body as the navigation grid and the physics both see it.
@@ -35,44 +36,38 @@ class HouseConfig:
     agent_radius: float = CLEARANCE  # m, obstacles are dilated by this in the navigation grid
 
     def __post_init__(self):
-        def bad(field, why):
-            raise ValueError(f"HouseConfig.{field}: {why} (got {getattr(self, field)!r})")
-
         if not isinstance(self.min_rooms, int) or self.min_rooms < 1:
-            bad("min_rooms", "must be an integer >= 1")
+            checks.bad(self, "min_rooms", "must be an integer >= 1")
         if not isinstance(self.max_rooms, int) or self.max_rooms < self.min_rooms:
-            bad("max_rooms", f"must be an integer >= min_rooms={self.min_rooms}")
+            checks.bad(self, "max_rooms", f"must be an integer >= min_rooms={self.min_rooms}")
         if not self.room_types:
-            bad("room_types", "must name at least one room type")
+            checks.bad(self, "room_types", "must name at least one room type")
         unknown = [r for r in self.room_types if r not in ROOM_TYPES]
         if unknown:
-            bad("room_types", f"unknown room type(s) {unknown}; known: {list(ROOM_TYPES)}")
+            checks.bad(self, "room_types", f"unknown room type(s) {unknown}; known: {list(ROOM_TYPES)}")
         if len(set(self.room_types)) < self.max_rooms:
-            bad("room_types", f"needs at least max_rooms={self.max_rooms} distinct types (rooms of a house have distinct types)")
-        for f in ("min_room_size", "max_extent", "wall_height", "wall_thickness", "door_width",
-                  "door_height", "cell_size", "agent_radius"):
-            v = getattr(self, f)
-            if not isinstance(v, (int, float)) or not v > 0:
-                bad(f, "must be a positive number")
+            checks.bad(self, "room_types", f"needs at least max_rooms={self.max_rooms} distinct types (rooms of a house have distinct types)")
+        checks.number(self, "min_room_size", "max_extent", "wall_height", "wall_thickness", "door_width",
+                      "door_height", "cell_size", "agent_radius")
         if self.wall_height < 2.4:
-            bad("wall_height", "must be at least 2.4 m")
+            checks.bad(self, "wall_height", "must be at least 2.4 m")
         if self.door_height >= self.wall_height:
-            bad("door_height", f"must be below wall_height={self.wall_height}")
+            checks.bad(self, "door_height", f"must be below wall_height={self.wall_height}")
         if self.door_width + 2 * self.wall_thickness >= self.min_room_size:
-            bad("door_width", "leaves no wall beside the door in the smallest room")
+            checks.bad(self, "door_width", "leaves no wall beside the door in the smallest room")
         if 2 * self.agent_radius >= self.door_width:
-            bad("agent_radius", f"agent does not fit through a door of width {self.door_width}")
+            checks.bad(self, "agent_radius", f"agent does not fit through a door of width {self.door_width}")
         if self.cell_size > 0.1:
-            bad("cell_size", "must be <= 0.1 m")
+            checks.bad(self, "cell_size", "must be <= 0.1 m")
         lo, hi = self.objects_per_room
         if not (0 <= lo <= hi):
-            bad("objects_per_room", "must be (lo, hi) with 0 <= lo <= hi")
+            checks.bad(self, "objects_per_room", "must be (lo, hi) with 0 <= lo <= hi")
         for f in ("on_top_prob", "in_prior_prob"):
             if not 0.0 <= getattr(self, f) <= 1.0:
-                bad(f, "must lie in [0, 1]")
+                checks.bad(self, f, "must lie in [0, 1]")
         side = self.min_room_size * self.max_rooms ** 0.5 * 1.5
         if self.max_extent < side:
-            bad("max_extent", f"too small for {self.max_rooms} rooms of side >= {self.min_room_size} (need >= {side:.1f})")
+            checks.bad(self, "max_extent", f"too small for {self.max_rooms} rooms of side >= {self.min_room_size} (need >= {side:.1f})")
 
     @property
     def grid_shape(self) -> tuple[int, int]:

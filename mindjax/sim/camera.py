@@ -39,6 +39,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mindjax import checks
 from mindjax.scenes.arrays import SceneArrays
 from mindjax.scenes.catalogue import (
     PATTERN_PLANKS, PATTERN_STRIPES, PATTERN_TILES, PATTERN_WAINSCOT, ROOM_STYLES, ROOM_TYPES,
@@ -67,16 +68,11 @@ class CameraConfig:
     fog: float = 0.04  # brightness falls as 1 / (1 + fog * depth)
 
     def __post_init__(self):
-        for f in ("width", "height", "candidates"):
-            v = getattr(self, f)
-            if not isinstance(v, int) or v <= 0:
-                raise ValueError(f"CameraConfig.{f}: must be a positive integer (got {v!r})")
-        if not (isinstance(self.fov, (int, float)) and 0.0 < self.fov < 180.0):
-            raise ValueError(f"CameraConfig.fov: must lie in (0, 180) degrees (got {self.fov!r})")
-        if not (isinstance(self.eye_height, (int, float)) and self.eye_height > 0):
-            raise ValueError(f"CameraConfig.eye_height: must be positive (got {self.eye_height!r})")
-        if not (isinstance(self.fog, (int, float)) and self.fog >= 0):
-            raise ValueError(f"CameraConfig.fog: must be >= 0 (got {self.fog!r})")
+        checks.positive_int(self, "width", "height", "candidates")
+        checks.number(self, "fov", "eye_height")
+        if not self.fov < 180.0:
+            checks.bad(self, "fov", "must lie in (0, 180) degrees")
+        checks.number(self, "fog", allow_zero=True)
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -23,13 +23,14 @@ from typing import Any, Optional
 import flax.struct
 import jax
 import jax.numpy as jnp
-import numpy as np
 from mujoco import mjx
 
+from mindjax import checks
+from mindjax.actions import NUM_ACTIONS, STOP, check_action
 from mindjax.scenes.arrays import SceneArrays
 from mindjax.scenes.navigation import DistanceField, distance_field, geodesic_distance
 from mindjax.sim.camera import CameraConfig, Frame, render
-from mindjax.sim.physics import NUM_ACTIONS, STOP, Physics, PhysicsConfig
+from mindjax.sim.physics import Physics, PhysicsConfig
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,12 +40,10 @@ class EnvConfig:
     max_actions: int = 100  # an episode is truncated after this many actions
 
     def __post_init__(self):
-        if not isinstance(self.max_actions, int) or self.max_actions <= 0:
-            raise ValueError(f"EnvConfig.max_actions: must be a positive integer (got {self.max_actions!r})")
-        if not isinstance(self.camera, CameraConfig):
-            raise ValueError(f"EnvConfig.camera: must be a CameraConfig (got {type(self.camera).__name__})")
-        if not isinstance(self.physics, PhysicsConfig):
-            raise ValueError(f"EnvConfig.physics: must be a PhysicsConfig (got {type(self.physics).__name__})")
+        checks.positive_int(self, "max_actions")
+        for f, kind in (("camera", CameraConfig), ("physics", PhysicsConfig)):
+            if not isinstance(getattr(self, f), kind):
+                checks.bad(self, f, f"must be a {kind.__name__}", type(getattr(self, f)).__name__)
 
 
 @flax.struct.dataclass
@@ -80,21 +79,6 @@ class State:
     @property
     def pose(self) -> jax.Array:
         return self.data.qpos[..., :3]
-
-
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
-
-
-def check_action(action):
-    """Raise a ValueError for action ids outside 0..3 (only for concrete values, outside jit)."""
-    if _is_concrete(action):
-        a = np.asarray(action)
-        if not np.issubdtype(a.dtype, np.integer):
-            raise ValueError(f"action must be an integer id in 0..{NUM_ACTIONS - 1} (got dtype {a.dtype})")
-        bad = a[(a < 0) | (a >= NUM_ACTIONS)]
-        if bad.size:
-            raise ValueError(f"action id {bad.ravel()[0]} outside 0..{NUM_ACTIONS - 1} (forward, turn_left, turn_right, stop)")
 
 
 class EQAEnv:

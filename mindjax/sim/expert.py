@@ -37,7 +37,8 @@ import numpy as np
 from mindjax.scenes.arrays import SceneArrays
 from mindjax.scenes.config import AGENT_TOP
 from mindjax.scenes.navigation import cell_of
-from mindjax.sim.physics import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, PhysicsConfig
+from mindjax.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from mindjax.sim.physics import PhysicsConfig
 
 GOAL_RADIUS = 0.1  # m from the target position where the expert may stop
 END_ZONE = 0.5  # m around the start and the target where a forward needs only the body's radius

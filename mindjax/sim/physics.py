@@ -38,9 +38,8 @@ from mujoco import mjx
 from mindjax.scenes.arrays import DEFAULT_MAX_BOXES, PARK_Z, SceneArrays
 from mindjax.scenes.config import AGENT_RADIUS, AGENT_TOP, CONTACT_SKIN
 
-FORWARD, TURN_LEFT, TURN_RIGHT, STOP = 0, 1, 2, 3
-NUM_ACTIONS = 4
-ACTION_NAMES = ("forward", "turn_left", "turn_right", "stop")
+from mindjax import checks
+from mindjax.actions import FORWARD, NUM_ACTIONS, STOP, TURN_LEFT, TURN_RIGHT
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,18 +57,11 @@ class PhysicsConfig:
     speed_ramp: float = 0.3
 
     def __post_init__(self):
-        for f in ("max_boxes", "substeps", "contact_slots"):
-            v = getattr(self, f)
-            if not isinstance(v, int) or v <= 0:
-                raise ValueError(f"PhysicsConfig.{f}: must be a positive integer (got {v!r})")
-        if not isinstance(self.speed_ramp, (int, float)) or not 0 <= self.speed_ramp < 1:
-            raise ValueError(f"PhysicsConfig.speed_ramp: must be in [0, 1) (got {self.speed_ramp!r})")
-        if not isinstance(self.contact_skin, (int, float)) or self.contact_skin < 0:
-            raise ValueError(f"PhysicsConfig.contact_skin: must be >= 0 (got {self.contact_skin!r})")
-        for f in ("forward_m", "turn_deg", "timestep", "agent_radius"):
-            v = getattr(self, f)
-            if not isinstance(v, (int, float)) or not v > 0:
-                raise ValueError(f"PhysicsConfig.{f}: must be a positive number (got {v!r})")
+        checks.positive_int(self, "max_boxes", "substeps", "contact_slots")
+        checks.number(self, "speed_ramp", "contact_skin", allow_zero=True)
+        if not self.speed_ramp < 1:
+            checks.bad(self, "speed_ramp", "must be in [0, 1)")
+        checks.number(self, "forward_m", "turn_deg", "timestep", "agent_radius")
 
     @property
     def duration(self) -> float:

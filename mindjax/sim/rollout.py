@@ -9,7 +9,7 @@ import jax.numpy as jnp
 
 from mindjax.sim.env import EQAEnv, State
 from mindjax.sim.expert import Plan, clearance_field, plan_path
-from mindjax.sim.physics import STOP
+from mindjax.actions import STOP
 
 
 class Transition(NamedTuple):

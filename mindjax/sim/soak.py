@@ -24,7 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mindjax.sim.physics import FORWARD, TURN_LEFT, TURN_RIGHT, Physics
+from mindjax.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+from mindjax.sim.physics import Physics
 
 FORWARD_SHARE = 0.7  # the rest is split evenly between the two turns; never stop
 

@@ -8,21 +8,21 @@
     loop        run_stage: run folder, frozen models, resume, NaN guard, progress, summary
     parallel    DataParallel (jax.sharding mesh over the batch axis), initialize_distributed
 
-    advantage   gae (reverse lax.scan), td_errors, discounted_returns, MovingAverageBaseline
-    rewards     RewardConfig; final_reward r_f, progressive_reward r_p, planned_reward r_m, total_reward
+    advantage   gae (reverse lax.scan), discounted_returns, MovingAverageBaseline
+    rewards     RewardConfig; final_reward r_f, progressive_reward r_p, planned_reward r_m (Trajectory.rewards sums them)
     checkpoint  TrainState, Checkpoints (orbax CheckpointManager), check_finite, params_sha256
     runs        RunDir: config.json, metrics.jsonl, checkpoints/, summary.json; resume, never overwrite
 """
 
 from mindjax.train.advantage import (
-    GAE_LAMBDA, GAMMA, Advantages, MovingAverageBaseline, discounted_returns, gae, td_errors,
+    GAE_LAMBDA, GAMMA, Advantages, MovingAverageBaseline, discounted_returns, gae,
 )
 from mindjax.train.checkpoint import (
     CheckpointConfigError, Checkpoints, NonFiniteLossError, TrainState, check_finite, config_differences,
     config_to_dict, params_sha256,
 )
 from mindjax.train.rewards import (
-    RewardConfig, answer_probability, final_reward, planned_reward, progressive_reward, total_reward,
+    RewardConfig, answer_probability, final_reward, planned_reward, progressive_reward,
 )
 from mindjax.train.runs import RunDir
 from mindjax.train.agent import Agent, AgentConfig, VARIANTS
@@ -32,8 +32,8 @@ from mindjax.train.loop import StageOrderError, run_stage
 from mindjax.train.parallel import DataParallel, initialize_distributed
 
 __all__ = [
-    "GAMMA", "GAE_LAMBDA", "Advantages", "gae", "td_errors", "discounted_returns", "MovingAverageBaseline",
-    "RewardConfig", "final_reward", "progressive_reward", "planned_reward", "answer_probability", "total_reward",
+    "GAMMA", "GAE_LAMBDA", "Advantages", "gae", "discounted_returns", "MovingAverageBaseline",
+    "RewardConfig", "final_reward", "progressive_reward", "planned_reward", "answer_probability",
     "TrainState", "Checkpoints", "CheckpointConfigError", "NonFiniteLossError", "check_finite",
     "params_sha256", "config_to_dict", "config_differences",
     "RunDir", "Agent", "AgentConfig", "VARIANTS", "STAGES", "TrainConfig", "load_config", "read_config_file",

@@ -106,15 +106,6 @@ def gae(rewards, values, last_value, terminated, truncated=None, *, gamma=GAMMA,
     return Advantages(adv, adv + values)
 
 
-def td_errors(rewards, values, last_value, terminated, *, gamma=GAMMA,
-              next_values: Optional[jax.Array] = None) -> jax.Array:
-    """One-step TD errors delta_t = r_t + gamma * (1 - terminated_t) * V(s_{t+1}) - V(s_t)."""
-    _check_coef("td_errors: gamma", gamma)
-    rewards, values, terminated, _, next_values = _prepare(
-        rewards, values, last_value, terminated, None, next_values, "td_errors")
-    return rewards + gamma * (1.0 - terminated.astype(rewards.dtype)) * next_values - values
-
-
 def discounted_returns(rewards, terminated, truncated=None, last_value=None, *, gamma=GAMMA,
                        next_values: Optional[jax.Array] = None) -> jax.Array:
     """Discounted returns G_t = r_t + gamma * (1 - terminated_t) * [done_t ? V(s_{t+1}) : G_{t+1}].

@@ -33,6 +33,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.models import (
     VAE, ImageryConfig, ImageryModel, Navigator, NavigatorConfig, PerceptionCNN, PerceptionConfig, QAConfig,
     QAModel, QuestionConfig, QuestionEncoder, VAEConfig, with_mental_image,
@@ -42,10 +43,6 @@ from mindjax.models.navigator import PolicyCarry, PolicyOutput
 
 VARIANTS = ("pacman", "mind", "blindfold")
 MODEL_NAMES = ("perception", "vae", "imagery", "question", "navigator", "qa")
-
-
-def _bad(field, why, value):
-    raise ValueError(f"AgentConfig.{field}: {why} (got {value!r})")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,10 +56,9 @@ class AgentConfig:
     qa: QAConfig = QAConfig()
 
     def __post_init__(self):
-        if self.variant not in VARIANTS:
-            _bad("variant", f"must be one of {list(VARIANTS)}", self.variant)
+        checks.one_of(self, "variant", VARIANTS)
         p, v, im, q, n, a = self.perception, self.vae, self.imagery, self.question, self.navigator, self.qa
-        checks = [
+        links = [
             ("vae.image_size", v.image_size, p.image_size, "perception.image_size"),
             ("imagery.latent_dim", im.latent_dim, v.latent_dim, "vae.latent_dim"),
             ("navigator.image_dim", n.image_dim, p.feature_dim, "perception.feature_dim"),
@@ -74,9 +70,9 @@ class AgentConfig:
             ("qa.use_vision", a.use_vision, self.variant != "blindfold", "variant != 'blindfold'"),
             ("qa.question.vocab_size", a.question.vocab_size, q.vocab_size, "question.vocab_size"),
         ]
-        for field, got, want, what in checks:
+        for field, got, want, what in links:
             if got != want:
-                _bad(field, f"must equal {what} = {want!r}", got)
+                checks.bad(self, field, f"must equal {what} = {want!r}", got)
 
     @property
     def image_size(self) -> int:
@@ -92,9 +88,9 @@ class AgentConfig:
         """Consistent sub-configs for a variant. size="paper": the paper's sizes (VAE latent 128,
         LSTM 512, 5 gaussians); size="small": narrow layers for tests and quick CPU runs."""
         if variant not in VARIANTS:
-            _bad("variant", f"must be one of {list(VARIANTS)}", variant)
+            checks.bad(cls, "variant", f"must be one of {list(VARIANTS)}", variant)
         if size not in ("paper", "small"):
-            raise ValueError(f"AgentConfig.create: size must be 'paper' or 'small' (got {size!r})")
+            checks.bad(cls, "size", "must be 'paper' or 'small'", size)
         small = size == "small"
         latent = 32 if small else 128
         mind_hidden = 64 if small else 512
@@ -112,14 +108,6 @@ class AgentConfig:
         qa = QAConfig(question=q, image_dim=feat, image_positions=per.feature_positions, num_answers=num_answers,
                       use_vision=variant != "blindfold")
         return cls(variant=variant, perception=per, vae=vae, imagery=im, question=q, navigator=nav, qa=qa)
-
-    def with_variant(self, variant: str) -> "AgentConfig":
-        """The same sizes under another variant."""
-        nav = dataclasses.replace(self.navigator, use_mind=variant == "mind")
-        kind = "bow" if variant == "blindfold" else ("lstm" if self.question.kind == "bow" else self.question.kind)
-        q = dataclasses.replace(self.question, kind=kind)
-        qa = dataclasses.replace(self.qa, question=q, use_vision=variant != "blindfold")
-        return dataclasses.replace(self, variant=variant, question=q, navigator=nav, qa=qa)
 
 
 @flax.struct.dataclass
@@ -188,8 +176,12 @@ class Agent:
     def features(self, params, rgb):
         """Perception features (..., F) of frames (..., S, S, 3); zeros for the blindfold agent."""
         if self.config.variant == "blindfold":
-            return jnp.zeros(rgb.shape[:-3] + (self.config.perception.feature_dim,), jnp.float32)
+            return self.blind_features(rgb.shape[:-3])
         return self.perception.features(params["perception"], rgb)
+
+    def blind_features(self, lead_shape) -> jax.Array:
+        """What the blindfold agent sees of any frame: zero features (*lead_shape, F)."""
+        return jnp.zeros(tuple(lead_shape) + (self.config.perception.feature_dim,), jnp.float32)
 
     def code(self, params, rgb):
         """The mental representation m_t: the VAE posterior mean (..., D)."""

@@ -36,7 +36,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from mindjax.models.navigator import STOP
+from mindjax.actions import STOP
 from mindjax.train.agent import imagery_states
 from mindjax.train.cache import path_poses
 from mindjax.train.stage import Stage, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
@@ -82,7 +82,7 @@ def prepare(ctx, params, batch, key, extra):
     mask = (t < n[:, None]) & b.valid[:, None]
     tm = lambda x: jnp.swapaxes(x, 0, 1)  # noqa: E731  time-major
     if agent.config.variant == "blindfold":
-        frames = {"feats": jnp.zeros(start.shape + (W, agent.config.perception.feature_dim), jnp.float32)}
+        frames = {"feats": agent.blind_features(start.shape + (W,))}  # nothing to render
     else:
         frames = frames_at(ctx, STAGE, params, batch, start, W)
     actions, mask, feats = tm(actions), tm(mask), tm(frames["feats"])

@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 from typing import Any, Mapping
 
+from mindjax import checks
 from mindjax.data.expert import SPAWN_LEVELS
 from mindjax.data.vocab import ANSWER_VOCAB, MAX_QUESTION_TOKENS, QUESTION_VOCAB
 from mindjax.train.agent import VARIANTS, AgentConfig
@@ -24,25 +24,6 @@ from mindjax.train.rewards import RewardConfig
 
 STAGES = ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")
 LEVEL_NAMES = SPAWN_LEVELS
-
-
-def _bad(cfg, field, why):
-    raise ValueError(f"{type(cfg).__name__}.{field}: {why} (got {getattr(cfg, field)!r})")
-
-
-def _pos_int(cfg, *fields):
-    for f in fields:
-        v = getattr(cfg, f)
-        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-            _bad(cfg, f, "must be a positive integer")
-
-
-def _pos_float(cfg, *fields, allow_zero=False):
-    for f in fields:
-        v = getattr(cfg, f)
-        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and (v >= 0 if allow_zero else v > 0)
-        if not ok:
-            _bad(cfg, f, "must be a finite number " + (">= 0" if allow_zero else "> 0"))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,14 +39,11 @@ class StageConfig:
     cache: bool = True  # stages with frozen inputs compute them once (mindjax.train.cache); False: every update
 
     def __post_init__(self):
-        _pos_int(self, "steps", "batch_size", "log_every", "checkpoint_every")
-        _pos_float(self, "lr", "grad_clip")
-        if self.split not in ("train", "val", "test"):
-            _bad(self, "split", "must be 'train', 'val' or 'test'")
-        if isinstance(self.questions, bool) or not isinstance(self.questions, int) or self.questions < 0:
-            _bad(self, "questions", "must be an integer >= 0")
-        if not isinstance(self.cache, bool):
-            _bad(self, "cache", "must be a bool")
+        checks.positive_int(self, "steps", "batch_size", "log_every", "checkpoint_every")
+        checks.number(self, "lr", "grad_clip")
+        checks.one_of(self, "split", ("train", "val", "test"))
+        checks.non_negative_int(self, "questions")
+        checks.boolean(self, "cache")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,7 +67,7 @@ class VAEStageConfig(StageConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        _pos_float(self, "beta", "free_bits", allow_zero=True)
+        checks.number(self, "beta", "free_bits", allow_zero=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -101,7 +79,7 @@ class ImageryStageConfig(StageConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        _pos_int(self, "ahead", "window")
+        checks.positive_int(self, "ahead", "window")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -114,10 +92,7 @@ class QAStageConfig(StageConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        for f in ("val_every", "patience"):
-            v = getattr(self, f)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-                _bad(self, f, "must be an integer >= 0")
+        checks.non_negative_int(self, "val_every", "patience")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,16 +109,12 @@ class BCStageConfig(StageConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        _pos_int(self, "window", "curriculum_start", "curriculum_step", "check_every")
-        if isinstance(self.level_patience, bool) or not isinstance(self.level_patience, int) or self.level_patience < 0:
-            _bad(self, "level_patience", "must be an integer >= 0")
+        checks.positive_int(self, "window", "curriculum_start", "curriculum_step", "check_every")
+        checks.non_negative_int(self, "level_patience")
         if not 0 < self.master_accuracy <= 1:
-            _bad(self, "master_accuracy", "must lie in (0, 1]")
-        if self.spawn not in ("uniform", "level"):
-            _bad(self, "spawn", "must be 'uniform' or 'level'")
-        if isinstance(self.inflection_weight, bool) or not isinstance(self.inflection_weight, (int, float)) \
-                or not self.inflection_weight > 0:
-            _bad(self, "inflection_weight", "must be a positive number")
+            checks.bad(self, "master_accuracy", "must lie in (0, 1]")
+        checks.one_of(self, "spawn", ("uniform", "level"))
+        checks.number(self, "inflection_weight")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -159,15 +130,15 @@ class RLStageConfig(StageConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        _pos_int(self, "max_actions")
-        _pos_float(self, "entropy_coef", allow_zero=True)
+        checks.positive_int(self, "max_actions")
+        checks.number(self, "entropy_coef", allow_zero=True)
         if not 0 <= self.gamma <= 1:
-            _bad(self, "gamma", "must lie in [0, 1]")
+            checks.bad(self, "gamma", "must lie in [0, 1]")
         if (not isinstance(self.spawn_levels, tuple) or not self.spawn_levels
                 or any(s not in LEVEL_NAMES for s in self.spawn_levels)):
-            _bad(self, "spawn_levels", f"must be a non-empty tuple of {list(LEVEL_NAMES)}")
+            checks.bad(self, "spawn_levels", f"must be a non-empty tuple of {list(LEVEL_NAMES)}")
         if not isinstance(self.rewards, RewardConfig):
-            _bad(self, "rewards", "must be a RewardConfig")
+            checks.bad(self, "rewards", "must be a RewardConfig")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -178,8 +149,8 @@ class A2CStageConfig(RLStageConfig):
     def __post_init__(self):
         super().__post_init__()
         if not 0 <= self.gae_lambda <= 1:
-            _bad(self, "gae_lambda", "must lie in [0, 1]")
-        _pos_float(self, "value_coef", allow_zero=True)
+            checks.bad(self, "gae_lambda", "must lie in [0, 1]")
+        checks.number(self, "value_coef", allow_zero=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -191,7 +162,7 @@ class ReinforceStageConfig(RLStageConfig):
     def __post_init__(self):
         super().__post_init__()
         if not 0 <= self.baseline_decay < 1:
-            _bad(self, "baseline_decay", "must lie in [0, 1)")
+            checks.bad(self, "baseline_decay", "must lie in [0, 1)")
 
 
 STAGE_CONFIGS = {"perception": PerceptionStageConfig, "vae": VAEStageConfig, "imagery": ImageryStageConfig,

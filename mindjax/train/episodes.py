@@ -30,10 +30,11 @@ import jax.numpy as jnp
 
 from mindjax.data.expert import SPAWN_T
 from mindjax.data.loader import Batch
-from mindjax.models.navigator import STOP
+from mindjax.actions import STOP
 from mindjax.sim.env import EQAEnv, make_episode
 from mindjax.train.agent import Agent
-from mindjax.train.rewards import RewardConfig, final_reward, planned_reward
+from mindjax.train.rewards import RewardConfig, final_reward, planned_reward, progressive_reward
+from mindjax.train.stage import masked_mean
 
 DRIVERS = ("agent", "expert", "random", "forward")
 
@@ -142,7 +143,9 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
         ac, out = agent.act(params, k_act, ac, st.obs.rgb, q, greedy=greedy, action=scripted)
         nxt = jax.vmap(env.step)(st, out.action)
         done = nxt.done & active
-        r_p = jnp.where(active, nxt.reward, 0.0) if rewards.use_progressive else jnp.zeros((B,), jnp.float32)
+        # r_p: the geodesic progress of this step (the env's reward), 0 once the episode has ended
+        r_p = progressive_reward(jnp.where(active, st.info["dist_to_target"], nxt.info["dist_to_target"]),
+                                 nxt.info["dist_to_target"], rewards)
         rec = dict(features=out.features, minds=out.mind, actions=out.action, planned=out.policy.planned & active,
                    active=active, done=done, r_p=r_p,
                    values=out.policy.value, poses=nxt.pose, dist=nxt.info["dist_to_target"], imagined=out.imagined,
@@ -216,8 +219,7 @@ def planned_rewards(agent: Agent, params: dict, features, imagined, where, token
 def episode_summary(traj: Trajectory, valid) -> dict:
     """Batch means of what an RL stage logs: rewards per episode, answer accuracy, length, stop
     rate, d_T and d_delta (over `valid` episodes)."""
-    w = jnp.asarray(valid, jnp.float32)
-    mean = lambda x: jnp.sum(x * w) / jnp.maximum(jnp.sum(w), 1.0)  # noqa: E731
+    mean = lambda x: masked_mean(x, valid)  # noqa: E731
     idx = traj.n_actions
     d_T = jnp.take_along_axis(traj.dist, idx[None], 0)[0]
     return {"return": mean(jnp.sum(traj.rewards, 0)), "r_f": mean(jnp.sum(traj.r_f, 0)),

@@ -15,10 +15,11 @@ switched-off term is exactly 0. All functions broadcast over any batch shape and
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import jax
 import jax.numpy as jnp
+
+from mindjax import checks
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,18 +33,9 @@ class RewardConfig:
     n_max: int = 80  # N_max, the paper's maximum number of actions
 
     def __post_init__(self):
-        def bad(field, why):
-            raise ValueError(f"RewardConfig.{field}: {why} (got {getattr(self, field)!r})")
-
-        for f in ("use_final", "use_progressive", "use_planned"):
-            if not isinstance(getattr(self, f), bool):
-                bad(f, "must be a bool")
-        v = self.lambda_f
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            bad("lambda_f", "must be a finite number >= 0")
-        v = self.n_max
-        if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
-            bad("n_max", "must be a positive integer")
+        checks.boolean(self, "use_final", "use_progressive", "use_planned")
+        checks.number(self, "lambda_f", allow_zero=True)
+        checks.positive_int(self, "n_max")
 
     def without(self, *terms: str) -> "RewardConfig":
         """The ablation config with the named terms ('r_f', 'r_p', 'r_m') switched off."""
@@ -95,10 +87,3 @@ def planned_reward(logits_with_mental, logits_frames, answer, config: RewardConf
     if not config.use_planned:
         return jnp.zeros(jnp.broadcast_shapes(lm.shape[:-1], jnp.shape(answer)), jnp.float32)
     return answer_probability(lm, answer) - answer_probability(lf, answer)
-
-
-def total_reward(r_p, r_m, r_f, is_last) -> jax.Array:
-    """R(s_t, a_t) = r_p + r_m, plus r_f where t = T (`is_last`). Pass terms already switched by
-    the config (the functions above return 0 for a switched-off term)."""
-    return (jnp.asarray(r_p, jnp.float32) + jnp.asarray(r_m, jnp.float32)
-            + jnp.where(jnp.asarray(is_last, bool), jnp.asarray(r_f, jnp.float32), 0.0))
