@@ -59,12 +59,15 @@ BUDGETS = {
                      # two updates read far fewer frames than the split's paths hold: render them instead
                      "bc.cache": False, "imagery.cache": False},
                     eval_max_actions=10, eval_limit=4, eval_batch=4, fewshot_sizes=(8, 16)),
-    # the default: table1 took 66 minutes on a 2-core CPU with 40-action RL episodes (the dataset aside).
+    # the default: table1 took 66 minutes on a 2-core CPU with 40-action RL episodes and 600 vae
+    # updates (the dataset aside). The vae trains 5,000 updates (about 7 minutes here): after 600 its
+    # reconstructions were the mean colours (0.46x the mean frame's error), after 5,000 they show the
+    # walls', floor's and objects' colours (0.22x; docs/images/vae_reconstructions_cpu.png).
     # RL spawns at every evaluation level (T-10, T-30, T-50: the config's default), in episodes of 60
     # actions: fine-tuned on T-10/T-30 spawns in 40 actions only, the navigators learned to stop
     # early and lost d_T at T-50 against their bc start (Table 1, 3 seeds)
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
-                  {"perception": 600, "vae": 600, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150},
+                  {"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150},
                   {"vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.master_accuracy": 0.8, "bc.level_patience": 3,
                    "a2c.max_actions": 60, "reinforce.max_actions": 60, "a2c.batch_size": 16,
                    "reinforce.batch_size": 16},
