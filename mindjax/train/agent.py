@@ -43,6 +43,8 @@ from mindjax.models.navigator import PolicyCarry, PolicyOutput
 
 VARIANTS = ("pacman", "mind", "blindfold")
 MODEL_NAMES = ("perception", "vae", "imagery", "question", "navigator", "qa")
+_MODEL_TYPES = {"perception": PerceptionCNN, "vae": VAE, "imagery": ImageryModel, "question": QuestionEncoder,
+                "navigator": Navigator, "qa": QAModel}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,34 +140,18 @@ def _push(buffer, mask, x):
 class Agent:
     config: AgentConfig = AgentConfig()
 
-    @property
-    def perception(self) -> PerceptionCNN:
-        return PerceptionCNN(self.config.perception)
-
-    @property
-    def vae(self) -> VAE:
-        return VAE(self.config.vae)
-
-    @property
-    def imagery(self) -> ImageryModel:
-        return ImageryModel(self.config.imagery)
-
-    @property
-    def question(self) -> QuestionEncoder:
-        return QuestionEncoder(self.config.question)
-
-    @property
-    def navigator(self) -> Navigator:
-        return Navigator(self.config.navigator)
-
-    @property
-    def qa(self) -> QAModel:
-        return QAModel(self.config.qa)
-
     def model(self, name: str):
+        """The named model (one of MODEL_NAMES) over its config in `self.config`."""
         if name not in MODEL_NAMES:
             raise ValueError(f"Agent.model: unknown model {name!r}; known: {list(MODEL_NAMES)}")
-        return getattr(self, name)
+        return _MODEL_TYPES[name](getattr(self.config, name))
+
+    perception = property(lambda self: self.model("perception"), doc="PerceptionCNN")
+    vae = property(lambda self: self.model("vae"), doc="VAE")
+    imagery = property(lambda self: self.model("imagery"), doc="ImageryModel")
+    question = property(lambda self: self.model("question"), doc="QuestionEncoder (the navigator's)")
+    navigator = property(lambda self: self.model("navigator"), doc="Navigator")
+    qa = property(lambda self: self.model("qa"), doc="QAModel")
 
     def init(self, key, names=MODEL_NAMES) -> dict:
         """Fresh parameters of the named models (typed key; one subkey per model name, so a model's
