@@ -114,7 +114,9 @@ from mindjax.train.agent import Agent
 from mindjax.train.config import load_config
 from mindjax.train.episodes import sample_levels, spawn_episodes
 from mindjax.train.cache import build_cache
+from mindjax.train.agent import VARIANT_MODELS
 from mindjax.train.loop import STAGE_DEFS, StageData, template_state
+from mindjax.train.registry import FINETUNE_STAGES, PRETRAIN_STAGES
 from mindjax.train.stage import StageContext, make_optimizer, make_update, render_poses
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
@@ -213,8 +215,8 @@ class Update:
 
     def run(self, batches):
         for b in batches:
-            self.state, m = self.fn(self.state, self.frozen, b)
-            self.metrics.append(jax.device_get(m))  # the loop's sync point
+            self.state, terms, m = self.fn(self.state, self.frozen, b)
+            self.metrics.append(jax.device_get({**terms, **m}))  # the loop's sync point
             self.step += 1
         block(self.state)
 
@@ -253,7 +255,7 @@ def timed_updates(u: Update, steps, repeats, baselines=None):
 def a2c_start(u: Update):
     """The env, the reset states and T random actions of an a2c update's batch (its first batch)."""
     env = rl.env_for(u.ctx)
-    b = u.data.batch_at(0)["batch"]
+    b = u.data.batch_at(0).questions
     key = jax.random.key(0)
     allowed = tuple(SPAWN_LEVELS.index(s) for s in u.ctx.config.spawn_levels)
     eps = spawn_episodes(b, sample_levels(key, b, allowed))
@@ -414,7 +416,7 @@ def per_step_parts(u: Update, env_only: EnvOnly, repeats):
     (unfused, one dispatch per call: estimates, not a partition of the rollout). Repeats
     interleaved over the parts."""
     agent, params = u.agent, u.params()
-    b = u.data.batch_at(0)["batch"]
+    b = u.data.batch_at(0).questions
     rgb = env_only.state.obs.rgb
     q = block(jax.jit(agent.encode_question)(params, b.tokens, b.token_mask))
     carry = agent.initial_carry(rgb.shape[:1])
@@ -460,7 +462,7 @@ def bench_breakdown(u: Update, env_only: EnvOnly, args):
     key = jax.random.key(5)
 
     def prepare_fn(c):
-        return jax.jit(lambda params, batch, key, extra: stage.prepare(c, params, batch, key, extra))
+        return jax.jit(lambda params, batch, key, extra: stage.prepare(c, params, extra, batch, key))
 
     preps = {"rollout": prepare_fn(ctx)}
     if u.agent.config.uses_mind and ctx.config.rewards.use_planned:
@@ -515,7 +517,7 @@ def bench_breakdown(u: Update, env_only: EnvOnly, args):
     return out
 
 
-RL_STAGES = ("a2c", "reinforce")
+RL_STAGES = FINETUNE_STAGES  # the stages that roll out episodes
 
 
 def bench_stage_parts(stage_name, variant, size, batch, ds, args, cache, env_only=None):
@@ -532,12 +534,12 @@ def bench_stage_parts(stage_name, variant, size, batch, ds, args, cache, env_onl
     key = jax.random.key(5)
     b, _ = u.next_batch()
     frozen = u.frozen
-    prep = jax.jit(lambda params, batch, key, extra: stage.prepare(ctx, params, batch, key, extra))
+    prep = jax.jit(lambda params, batch, key, extra: stage.prepare(ctx, params, extra, batch, key))
     params = u.params()
     data = block(prep(params, b, key, u.state.extra))
 
     def value_grad(trained, data, extra, key):
-        return jax.value_and_grad(lambda t: stage.loss(ctx, {**frozen, **t}, data, extra, key), has_aux=True)(trained)
+        return jax.value_and_grad(lambda t: stage.loss(ctx, {**frozen, **t}, extra, data, key)[:2], has_aux=True)(trained)
 
     grad = jax.jit(value_grad)
     optimizer = make_optimizer(ctx.config)
@@ -551,11 +553,11 @@ def bench_stage_parts(stage_name, variant, size, batch, ds, args, cache, env_onl
     if stage_name in RL_STAGES:
         render = env_only.run_scan
         rendered = env_only.B * env_only.T
-    elif "cache" in b:
+    elif b.cache is not None:
         render, rendered = None, 0
     else:  # the frames the update renders: frames-per-update poses of the batch's questions
         k = u.frames // batch
-        bb = b["batch"]
+        bb = b.questions
         poses = bb.poses[:, :k] if bb.poses.shape[1] >= k else jnp.resize(bb.poses, (batch, k, 3))
         rend = jax.jit(lambda scene, poses: render_poses(scene, poses, ctx.camera).rgb)
         block(rend(bb.scene, poses))
@@ -713,10 +715,10 @@ def main(argv=None):
         for stage_name in args.stages if stage_batches else []:
             stage = STAGE_DEFS[stage_name]
             for variant in args.variants:
-                if stage_name in ("perception", "vae", "imagery", "qa") and variant != args.variants[-1]:
+                if stage_name in PRETRAIN_STAGES and variant != args.variants[-1]:
                     continue  # no navigator in these: one variant (the last, mind by default) is enough
-                if stage_name in ("vae", "imagery") and variant != "mind":
-                    continue  # only MIND has a world model
+                if set(STAGE_DEFS[stage_name].trains) - set(VARIANT_MODELS[variant]):
+                    continue  # the variant has no such model (only MIND has a world model)
                 for b in stage_batches:
                     paths = (True, False) if stage.frozen_frames is not None else (False,)
                     eo = None

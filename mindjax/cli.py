@@ -37,6 +37,7 @@ import sys
 import time
 
 from mindjax.actions import STOP
+from mindjax.data.config import PRESETS, SPLITS
 
 
 def enable_compilation_cache():
@@ -250,7 +251,7 @@ def main(argv=None) -> int:
     data = sub.add_parser("data", help="the EQA dataset: generate, stats")
     dsub = data.add_subparsers(dest="data_command", required=True)
     g = dsub.add_parser("generate", help="generate (or resume) a dataset")
-    g.add_argument("--preset", default="tiny", choices=["tiny", "small", "paper"])
+    g.add_argument("--preset", default="tiny", choices=list(PRESETS))
     g.add_argument("--out", required=True, help="dataset folder (never overwritten without --overwrite)")
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--workers", type=int, default=1, help="processes, parallel over houses")
@@ -262,7 +263,9 @@ def main(argv=None) -> int:
     st.add_argument("dir")
     st.add_argument("--json", action="store_true", help="one JSON object on stdout")
     st.set_defaults(func=cmd_data_stats)
-    from mindjax.train.config import STAGES
+    from mindjax.data.expert import SPAWN_LEVELS
+    from mindjax.train.agent import SIZES, VARIANTS
+    from mindjax.train.registry import NAV_STAGES, STAGES
 
     tr = sub.add_parser("train", help="run (or resume) one training stage in a run folder")
     tr.add_argument("stage", choices=list(STAGES))
@@ -271,8 +274,8 @@ def main(argv=None) -> int:
     tr.add_argument("--steps", type=int, default=None, help="updates (default: the stage config's)")
     tr.add_argument("--seed", type=int, default=0)
     tr.add_argument("--config", default=None, help="JSON file of overrides, e.g. {\"bc.lr\": 1e-3, \"agent.size\": \"small\"}")
-    tr.add_argument("--variant", default=None, choices=["pacman", "mind", "blindfold"], help="default: the run's, else mind")
-    tr.add_argument("--size", default=None, choices=["paper", "small"], help="model sizes (default: the run's, else paper)")
+    tr.add_argument("--variant", default=None, choices=list(VARIANTS), help="default: the run's, else mind")
+    tr.add_argument("--size", default=None, choices=list(SIZES), help="model sizes (default: the run's, else paper)")
     tr.add_argument("--from", dest="init_from", default=None, help="run folder to take finished earlier stages from")
     tr.add_argument("--quiet", action="store_true", help="no progress bar (metrics still go to metrics.jsonl)")
     tr.add_argument("--cache-dir", default=None,
@@ -281,8 +284,9 @@ def main(argv=None) -> int:
     tr.set_defaults(func=cmd_train)
     ev = sub.add_parser("eval", help="EQA metrics of a trained run at T-10/30/50")
     ev.add_argument("--run", required=True)
-    ev.add_argument("--split", default="test", choices=["train", "val", "test"])
-    ev.add_argument("--stage", default=None, choices=["a2c", "reinforce", "bc"], help="navigator (default: the last finished)")
+    ev.add_argument("--split", default="test", choices=list(SPLITS))
+    ev.add_argument("--stage", default=None, choices=list(NAV_STAGES),
+                    help=f"navigator (default: the first finished of {', '.join(NAV_STAGES)})")
     ev.add_argument("--driver", default="agent", choices=["agent", "expert", "random", "forward"])
     ev.add_argument("--data", default=None, help="dataset folder (default: the one the run trained on)")
     ev.add_argument("--max-actions", type=int, default=100)
@@ -302,8 +306,8 @@ def main(argv=None) -> int:
     ve = vsub.add_parser("episode", help="mental images, GIF with the imagined subgoal, top-down paths of one question")
     ve.add_argument("--run", required=True)
     ve.add_argument("--question", type=int, required=True, help="question index within the split")
-    ve.add_argument("--split", default="test", choices=["train", "val", "test"])
-    ve.add_argument("--level", default="T-10", choices=["T-10", "T-30", "T-50"], help="spawn")
+    ve.add_argument("--split", default="test", choices=list(SPLITS))
+    ve.add_argument("--level", default="T-10", choices=list(SPAWN_LEVELS), help="spawn")
     ve.add_argument("--compare", action="append", help="another run whose path is drawn too (repeatable)")
     ve.add_argument("--data", default=None)
     ve.add_argument("--max-actions", type=int, default=100)

@@ -17,9 +17,10 @@ import pytest
 from mindjax.cli import main
 from mindjax.data import load_dataset
 from mindjax.data.questions import QUESTION_TYPES
-from mindjax.eval.evaluate import NAV_STAGES, chance_accuracy
+from mindjax.eval.evaluate import chance_accuracy
 from mindjax.experiments.common import budget
 from mindjax.train.config import load_config
+from mindjax.train.registry import NAV_STAGES
 from mindjax.train.loop import run_stage
 
 pytestmark = pytest.mark.xdist_group("smoke-runs")

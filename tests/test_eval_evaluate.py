@@ -16,7 +16,7 @@ from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train import qa as qa_stage
 from mindjax.train.agent import Agent
 from mindjax.train.config import load_config
-from mindjax.train.stage import StageContext
+from mindjax.train.stage import StageBatch, StageContext
 
 N_QUESTIONS = 16
 
@@ -58,8 +58,8 @@ def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
     loader = Loader(ds, "test", N_QUESTIONS)
     batch = loader.batch(loader.indices[:N_QUESTIONS])
     ctx = StageContext(agent, cfg.qa, CameraConfig(width=64, height=64))
-    data = jax.jit(lambda p, b: qa_stage.prepare(ctx, p, {"batch": b}, jax.random.key(0), {}))(params, batch)
-    direct = agent.qa.answer(params["qa"], data["feats"], data["mask"], data["tokens"], data["token_mask"])
+    data = jax.jit(lambda p, b: qa_stage.prepare(ctx, p, None, StageBatch(b), jax.random.key(0)))(params, batch)
+    direct = agent.qa.answer(params["qa"], data.feats, data.mask, data.tokens, data.token_mask)
     env = EQAEnv(EnvConfig(camera=CameraConfig(width=64, height=64), max_actions=40))
     out = evaluate_batch(agent, env, params, jax.random.key(0), batch, jnp.asarray(ds["test"].questions["room"][
         loader.indices[:N_QUESTIONS]]), jnp.zeros((N_QUESTIONS,), jnp.int32), driver="expert", record=True)
@@ -69,7 +69,7 @@ def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
     np.testing.assert_allclose(got[valid], np.asarray(direct)[valid], rtol=1e-5, atol=1e-6)
     # the logits depend on the frames: the same questions with frames shuffled across them answer otherwise
     perm = np.roll(np.arange(N_QUESTIONS), 1)
-    shuffled = agent.qa.answer(params["qa"], data["feats"][perm], data["mask"][perm], data["tokens"], data["token_mask"])
+    shuffled = agent.qa.answer(params["qa"], data.feats[perm], data.mask[perm], data.tokens, data.token_mask)
     assert np.abs(np.asarray(shuffled) - np.asarray(direct))[valid & valid[perm]].max(axis=-1).min() > 1e-5
     acc = np.array([e["accuracy"] for e in expert_result["episodes"]])
     evalid = np.array([e["valid"] for e in expert_result["episodes"]])

@@ -48,7 +48,7 @@ def _path_frames(ds, split, camera, every=4, n_batches=2):
     render = jax.jit(lambda scene, poses: render_poses(scene, poses, camera).rgb)
     out = []
     for batch in _batches(ds, split, n_batches):
-        b = batch["batch"]
+        b = batch.questions
         t = np.arange(0, b.poses.shape[1], every)
         rgb = np.asarray(render(b.scene, b.poses[:, t]))
         keep = (t[None] <= np.asarray(n_actions(b))[:, None]) & np.asarray(b.valid)[:, None]
@@ -75,12 +75,11 @@ def test_imagery_predicts_held_out_codes_better_than_copying_the_present(learned
 
     @jax.jit
     def errors(p, batch, key):
-        d = imagery.prepare(ctx, p, batch, key, {})
-        _, mix = agent.imagery.observe(p["imagery"], agent.imagery.initial_carry(d["actions"].shape[1:]),
-                                       d["ms"], d["actions"])
-        w = d["mask"][..., None].astype(jnp.float32)
-        sq = lambda x: jnp.sum((x - d["targets"]) ** 2 * w)  # noqa: E731
-        return sq(imagery_lib.mean(mix)), sq(d["ms"])
+        d = imagery.prepare(ctx, p, imagery.STAGE.init_extra(ctx, p), batch, key)
+        _, mix = agent.imagery.observe(p["imagery"], agent.imagery.initial_carry(d.actions.shape[1:]), d.ms, d.actions)
+        w = d.mask[..., None].astype(jnp.float32)
+        sq = lambda x: jnp.sum((x - d.targets) ** 2 * w)  # noqa: E731
+        return sq(imagery_lib.mean(mix)), sq(d.ms)
 
     got = np.array([errors(params, batch, jax.random.key(i)) for i, batch in enumerate(_batches(ds, "val", 3))])
     model, copy = got.sum(0)
@@ -102,10 +101,10 @@ def test_bc_beats_the_action_prior_on_held_out_paths(learned):
 
     @jax.jit
     def decisions(p, batch, key):  # the expert's action, the planner's log-probs, where it chose
-        d = bc.prepare(ctx, p, batch, key, {"level": jnp.int32(10 * L)})
-        q = agent.encode_question(p, d["tokens"], d["token_mask"])
-        rep = agent.replay(p["navigator"], q, d["feats"], d["minds"], d["actions"])
-        return d["actions"], jax.nn.log_softmax(rep.planner_logits, -1), rep.planned & d["mask"]
+        d = bc.prepare(ctx, p, bc.init_extra(ctx, p)._replace(level=jnp.int32(10 * L)), batch, key)
+        q = agent.encode_question(p, d.tokens, d.token_mask)
+        rep = agent.replay(p["navigator"], q, d.feats, d.minds, d.actions)
+        return d.actions, jax.nn.log_softmax(rep.planner_logits, -1), rep.planned & d.mask
 
     labels = [np.asarray(a)[np.asarray(m)] for a, _, m in
               (decisions(params, b, jax.random.key(i)) for i, b in enumerate(_batches(ds, "train", 8)))]

@@ -126,7 +126,7 @@ def test_bad_inputs_and_configs():
         VAEConfig(channels=(8, 8, 8))
     with pytest.raises(ValueError, match="VAEConfig.latent_dim"):
         VAEConfig(latent_dim=0)
-    from mindjax.train.config import VAEStageConfig
+    from mindjax.train.vae import VAEStageConfig
 
     with pytest.raises(ValueError, match="VAEStageConfig.free_bits"):
         VAEStageConfig(free_bits=-0.5)

@@ -13,7 +13,7 @@ import pytest
 from mindjax.data import load_dataset
 from mindjax.train import bc
 from mindjax.train.agent import Agent, AgentConfig, imagery_states
-from mindjax.train.config import BCStageConfig
+from mindjax.train.bc import BCStageConfig
 from mindjax.train.loop import StageData
 from mindjax.train.stage import StageContext, render_poses
 from mindjax.sim import CameraConfig
@@ -173,21 +173,22 @@ def test_bc_inputs_are_what_the_agent_reads_behind_the_expert(tiny, mind_agent):
     L = int(ds.config.max_actions)
     cfg = dataclasses.replace(BCStageConfig(), window=L, spawn="level", cache=False)
     ctx = StageContext(agent, cfg, CameraConfig(width=64, height=64), path_length=L)
-    data = jax.jit(lambda p, b: bc.prepare(ctx, p, b, jax.random.key(5), {"level": jnp.int32(10 * L)}))(params, batch)
-    b = batch["batch"]
+    extra = bc.init_extra(ctx, params)._replace(level=jnp.int32(10 * L))
+    data = jax.jit(lambda p, b: bc.prepare(ctx, p, extra, b, jax.random.key(5)))(params, batch)
+    b = batch.questions
     rgb = jnp.swapaxes(render_poses(b.scene, b.poses[:, :L], ctx.camera).rgb, 0, 1)
     q = agent.encode_question(params, b.tokens, b.token_mask)
     actions = jnp.swapaxes(b.actions[:, :L], 0, 1).astype(jnp.int32)
     rec = jax.device_get(_act_scan(agent)(params, jax.random.key(6), rgb, q, actions))
-    mask = np.asarray(data["mask"])
+    mask = np.asarray(data.mask)
     assert mask.sum(0).min() > 3
-    np.testing.assert_array_equal(np.asarray(data["actions"])[mask], np.asarray(rec["actions"])[mask])
+    np.testing.assert_array_equal(np.asarray(data.actions)[mask], np.asarray(rec["actions"])[mask])
     # The two paths render the same poses in differently shaped programs: on some hosts a pixel on
     # a box edge comes out another colour in one of them, which moves that frame's features by
     # ~1e-3 (and the imagery states after it a little). A misaligned step moves every row by far more.
-    _rows_agree(np.asarray(data["feats"])[mask], rec["features"][mask], exact_share=0.98)
-    _rows_agree(np.asarray(data["minds"])[mask], rec["minds"][mask], exact_share=0.9)
-    assert np.abs(np.asarray(data["minds"])[mask]).max() > 0
+    _rows_agree(np.asarray(data.feats)[mask], rec["features"][mask], exact_share=0.98)
+    _rows_agree(np.asarray(data.minds)[mask], rec["minds"][mask], exact_share=0.9)
+    assert np.abs(np.asarray(data.minds)[mask]).max() > 0
 
 
 def _rows_agree(got, want, exact_share, atol=5e-3):

@@ -8,11 +8,8 @@ import jax.numpy as jnp
 import pytest
 
 import train_helpers as th
-from mindjax.data import load_dataset
-from mindjax.train.agent import Agent
-from mindjax.train.config import STAGES
-from mindjax.train.loop import STAGE_DEFS, StageData, camera_for, frozen_params, load_stage_params, template_state
-from mindjax.train.stage import StageContext
+from mindjax.train.loop import build_stage
+from mindjax.train.registry import STAGES
 
 # Heads a stage leaves to another on purpose: behaviour cloning and REINFORCE (whose baseline is a
 # moving average) never read the critic; a2c trains it.
@@ -24,23 +21,20 @@ def _path(p):
 
 
 @pytest.mark.parametrize("stage", STAGES)
-def test_every_trained_parameter_gets_a_gradient(tiny, mind_run, stage):
-    ds = load_dataset(tiny)
-    cfg = th.run_config("mind")
-    st = STAGE_DEFS[stage]
-    ctx = StageContext(Agent(cfg.agent), cfg.stage(stage), camera_for(cfg.agent), path_length=int(ds.config.max_actions))
-    frozen = frozen_params(st, cfg, ctx.camera, mind_run, None)
-    state = template_state(st, ctx, jax.random.key(1))
+def test_every_trained_parameter_gets_a_gradient(tiny, mind_run, tmp_path, stage):
+    # the stage as run_stage builds it, in a fresh run taking its frozen models (and a2c / reinforce
+    # their start) from the fixture run; frames rendered, not cached (no cache to build for one batch)
+    cfg = th.run_config("mind", **{f"{stage}.cache": False})
+    with build_stage(stage, tiny, str(tmp_path / "run"), cfg, init_from=mind_run) as built:
+        st, ctx, frozen, state = built.stage, built.ctx, built.frozen, built.state
+        batch = built.batches.batch_at(0)
     params = state.params
-    if st.init_from:
-        params = load_stage_params([mind_run], st.init_from, cfg, ctx.camera, st.trains)
-    batch = StageData(ds, ctx.config.batch_size, 0, box_class=st.needs_box_classes).batch_at(0)
     k_prep, k_loss = jax.random.split(jax.random.key(2))
 
     @jax.jit
     def grads(params):
-        data = st.prepare(ctx, {**frozen, **params}, batch, k_prep, state.extra)
-        return jax.grad(lambda p: st.loss(ctx, {**frozen, **p}, data, state.extra, k_loss)[0])(params)
+        data = st.prepare(ctx, {**frozen, **params}, state.extra, batch, k_prep)
+        return jax.grad(lambda p: st.loss(ctx, {**frozen, **p}, state.extra, data, k_loss)[0])(params)
 
     g = grads(params)
     assert set(g) == set(st.trains)

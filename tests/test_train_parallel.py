@@ -42,10 +42,10 @@ for stage in ("bc", "a2c"):
             sharded += [len(x.sharding.device_set) == n and len(x.addressable_shards) == n
                         and all(s.data.shape[0] == x.shape[0] // n for s in x.addressable_shards)
                         for x in jax.tree.leaves(batch)]
-            state, metrics = update(state, frozen, batch)
+            state, terms, metrics = update(state, frozen, batch)
         leaves = jax.tree.leaves(state.params)
         res[n] = {"params": [np.asarray(x) for x in jax.device_get(leaves)],
-                  "loss": float(metrics["loss"]), "grad_norm": float(metrics["grad_norm"]), "sharded": all(sharded), "n_batch_leaves": len(sharded) // UPDATES,
+                  "loss": float(terms["loss"]), "grad_norm": float(metrics["grad_norm"]), "sharded": all(sharded), "n_batch_leaves": len(sharded) // UPDATES,
                   "params_replicated": all(len(x.sharding.device_set) == n and x.sharding.is_fully_replicated
                                            for x in leaves)}
     one, many = res[1], res[len(devices)]

@@ -86,7 +86,7 @@ def test_fixture_answerer_looks_at_the_frames_on_val(tiny, mind_run):
     """The fixture run's answerer, on held-out val questions behind the expert's final frames, does
     better with each question's own frames than with frames shuffled across questions."""
     from mindjax.train.loop import StageData, frozen_params
-    from mindjax.train.stage import StageContext
+    from mindjax.train.stage import StageBatch, StageContext
 
     ds = load_dataset(tiny)
     cfg = th.run_config("mind")
@@ -96,12 +96,12 @@ def test_fixture_answerer_looks_at_the_frames_on_val(tiny, mind_run):
     qa_params = _qa_params(mind_run, cfg)
     data = StageData(ds, 64, 0, split="val")
     batch = data.loader.batch(data.loader.indices)
-    inputs = jax.jit(lambda f, b: st.prepare(ctx, f, {"batch": b}, jax.random.key(0), {}))(frozen, batch)
+    inputs = jax.jit(lambda f, b: st.prepare(ctx, f, None, StageBatch(b), jax.random.key(0)))(frozen, batch)
     answer = jax.jit(lambda p, f, m: ctx.agent.qa.answer(p, f, m, batch.tokens, batch.token_mask))
     right = np.asarray(batch.answer)
-    own = np.mean(np.argmax(answer(qa_params, inputs["feats"], inputs["mask"]), -1) == right)
+    own = np.mean(np.argmax(answer(qa_params, inputs.feats, inputs.mask), -1) == right)
     perm = np.random.default_rng(0).permutation(len(right))
-    shuffled = np.mean(np.argmax(answer(qa_params, inputs["feats"][perm], inputs["mask"][perm]), -1) == right)
+    shuffled = np.mean(np.argmax(answer(qa_params, inputs.feats[perm], inputs.mask[perm]), -1) == right)
     assert own > shuffled + 0.05, (own, shuffled)
 
 

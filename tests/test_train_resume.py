@@ -131,9 +131,9 @@ def test_nan_gradient_of_a_finite_loss_is_caught_before_saving(tiny, tmp_path, m
 
     from mindjax.train import loop, vae
 
-    def loss(ctx, params, data, extra, key):
-        total, parts = vae.loss(ctx, params, data, extra, key)
-        return total + 0.0 * jnp.sqrt(0.0 * jnp.abs(params["vae"]["mu"]["bias"][0])), parts
+    def loss(ctx, params, extra, data, key):
+        total, terms, metrics = vae.loss(ctx, params, extra, data, key)
+        return total + 0.0 * jnp.sqrt(0.0 * jnp.abs(params["vae"]["mu"]["bias"][0])), terms, metrics
 
     monkeypatch.setitem(loop.STAGE_DEFS, "vae", dataclasses.replace(vae.STAGE, loss=loss))
     run = str(tmp_path / "run")
@@ -144,6 +144,29 @@ def test_nan_gradient_of_a_finite_loss_is_caught_before_saving(tiny, tmp_path, m
     with Checkpoints(os.path.join(run, "checkpoints", "vae"), {}) as ck:
         assert ck.all_steps() == []
     assert th.metrics(run, "vae") == []
+
+
+def test_a_newly_named_loss_term_is_guarded_too(tiny, tmp_path, monkeypatch):
+    """The guard checks every term a stage's loss returns, whatever its name: a term named nothing
+    the loop knows, NaN while the total and the gradient stay finite, stops the first update."""
+    import dataclasses
+
+    import jax.numpy as jnp
+
+    from mindjax.train import loop, vae
+
+    def loss(ctx, params, extra, data, key):
+        total, terms, metrics = vae.loss(ctx, params, extra, data, key)
+        return total, {**terms, "surprise": jnp.float32(jnp.nan)}, metrics
+
+    monkeypatch.setitem(loop.STAGE_DEFS, "vae", dataclasses.replace(vae.STAGE, loss=loss))
+    run = str(tmp_path / "run")
+    with pytest.raises(NonFiniteLossError, match=r"step 1: loss term 'surprise'") as err:
+        run_stage("vae", tiny, run, load_config("mind", overrides={**VAE, "vae.checkpoint_every": 1}), steps=2,
+                  quiet=True)
+    assert (err.value.step, err.value.term) == (1, "surprise")
+    with Checkpoints(os.path.join(run, "checkpoints", "vae"), {}) as ck:
+        assert ck.all_steps() == []
 
 
 def test_another_config_is_refused_naming_the_field(tiny, vae_run):

@@ -17,19 +17,18 @@ import numpy as np
 import pytest
 
 import train_helpers as th
-from mindjax.data import load_dataset
 from mindjax.train.agent import Agent
 from mindjax.train import bc
-from mindjax.train.bc import curriculum_update
-from mindjax.train.checkpoint import TrainState
-from mindjax.train.config import BCStageConfig, STAGES
+from mindjax.train.bc import BCStageConfig, curriculum_update
 from mindjax.train.episodes import run_episodes, spawn_episodes
 from mindjax.train.loop import (
-    STAGE_DEFS, StageData, StageOrderError, camera_for, frozen_params, load_stage_params, run_stage, template_state,
+    STAGE_DEFS, StageData, StageOrderError, build_stage, camera_for, load_stage_params, run_stage, template_state,
+    train_stage,
 )
 from mindjax.train.parallel import DataParallel
+from mindjax.train.registry import STAGES
 from mindjax.train.rewards import RewardConfig
-from mindjax.train.stage import StageContext, make_update
+from mindjax.train.stage import StageContext
 from mindjax.sim.env import EnvConfig, EQAEnv
 
 
@@ -46,7 +45,7 @@ def _jit_curriculum(cfg, max_level):
 
 
 def _extra(level, s=0.0, c=0):
-    return {"level": jnp.int32(level), "acc_sum": jnp.float32(s), "acc_count": jnp.int32(c), "checks": jnp.int32(0)}
+    return bc.Extra(level=jnp.int32(level), acc_sum=jnp.float32(s), acc_count=jnp.int32(c), checks=jnp.int32(0))
 
 
 def test_curriculum_update_rule():
@@ -56,34 +55,34 @@ def test_curriculum_update_rule():
     # steps 1, 2: folded into the window, no check
     for step, acc in ((1, 1.0), (2, 1.0)):
         e, mastered = upd(e, jnp.float32(acc), jnp.int32(step))
-        assert not bool(mastered) and int(e["level"]) == 5
-    assert int(e["acc_count"]) == 2 and float(e["acc_sum"]) == 2.0
+        assert not bool(mastered) and int(e.level) == 5
+    assert int(e.acc_count) == 2 and float(e.acc_sum) == 2.0
     # step 3 checks: mean(1, 1, 0.4) = 0.8 >= 0.8 -> back off 5 actions; the window is reset
     e, mastered = upd(e, jnp.float32(0.4), jnp.int32(3))
-    assert bool(mastered) and int(e["level"]) == 10
-    assert int(e["acc_count"]) == 0 and float(e["acc_sum"]) == 0.0
+    assert bool(mastered) and int(e.level) == 10
+    assert int(e.acc_count) == 0 and float(e.acc_sum) == 0.0
     # next window: mean(1, 1, 0.3) < 0.8 -> stays, window reset all the same
     for step, acc in ((4, 1.0), (5, 1.0), (6, 0.3)):
         e, mastered = upd(e, jnp.float32(acc), jnp.int32(step))
-    assert not bool(mastered) and int(e["level"]) == 10 and int(e["acc_count"]) == 0 and float(e["acc_sum"]) == 0.0
+    assert not bool(mastered) and int(e.level) == 10 and int(e.acc_count) == 0 and float(e.acc_sum) == 0.0
     # a perfect accuracy only counts at a check step
     e, mastered = upd(e, jnp.float32(1.0), jnp.int32(7))
-    assert not bool(mastered) and int(e["level"]) == 10
+    assert not bool(mastered) and int(e.level) == 10
     # mastered twice more: 15, then capped at max_level 17 (not 20), and it stays there
     levels = []
     for step in range(8, 16):
         e, mastered = upd(e, jnp.float32(1.0), jnp.int32(step))
-        levels.append(int(e["level"]))
+        levels.append(int(e.level))
     assert levels == [10, 15, 15, 15, 17, 17, 17, 17]
-    assert e["level"].dtype == jnp.int32 and e["acc_sum"].dtype == jnp.float32 and e["acc_count"].dtype == jnp.int32
+    assert e.level.dtype == jnp.int32 and e.acc_sum.dtype == jnp.float32 and e.acc_count.dtype == jnp.int32
 
 
 def test_curriculum_runs_under_vmap():
     cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.5, check_every=1)
-    e = {"level": jnp.array([5, 5, 195]), "acc_sum": jnp.zeros(3), "acc_count": jnp.zeros(3, jnp.int32),
-         "checks": jnp.zeros(3, jnp.int32)}
+    e = bc.Extra(level=jnp.array([5, 5, 195]), acc_sum=jnp.zeros(3), acc_count=jnp.zeros(3, jnp.int32),
+                 checks=jnp.zeros(3, jnp.int32))
     new, mastered, _ = jax.vmap(lambda x, a: curriculum_update(x, a, jnp.int32(1), cfg, 200))(e, jnp.array([0.4, 0.6, 0.9]))
-    np.testing.assert_array_equal(new["level"], [5, 10, 200])
+    np.testing.assert_array_equal(new.level, [5, 10, 200])
     np.testing.assert_array_equal(mastered, [False, True, True])
 
 
@@ -94,7 +93,7 @@ def test_curriculum_patience_advances_a_level_held_too_long():
     for step in range(1, 15):  # accuracy 0.5: never mastered; checks at steps 2, 4, 6, ...
         e, mastered, forced = upd(e, jnp.float32(0.5), jnp.int32(step))
         assert not bool(mastered)
-        log.append((int(e["level"]), bool(forced)))
+        log.append((int(e.level), bool(forced)))
     # the 3rd check at one level (steps 6, 12) backs off; the hold count restarts at the new level
     assert [lv for lv, _ in log] == [5] * 5 + [10] * 6 + [15] * 3
     assert [s + 1 for s, (_, f) in enumerate(log) if f] == [6, 12]
@@ -104,7 +103,7 @@ def test_curriculum_patience_advances_a_level_held_too_long():
     for step in range(1, 15):
         e, _, forced = curriculum_update(e, jnp.float32(0.5), jnp.int32(step), cfg0, 200)
         assert not bool(forced)
-    assert int(e["level"]) == 5
+    assert int(e.level) == 5
 
 
 @functools.lru_cache(maxsize=None)
@@ -115,7 +114,7 @@ def _bc_prepare(spawn, window):
     ctx = StageContext(agent, dataclasses.replace(cfg.bc, window=window, spawn=spawn, cache=False),
                        camera_for(cfg.agent), path_length=200)
     params = agent.init(jax.random.key(0), ("question", "navigator"))
-    return jax.jit(lambda b, k, level: bc.prepare(ctx, params, b, k, {"level": level})), ctx
+    return jax.jit(lambda b, k, level: bc.prepare(ctx, params, bc.init_extra(ctx, params)._replace(level=level), b, k)), ctx
 
 
 @pytest.mark.parametrize("spawn", ["uniform", "level"])
@@ -126,13 +125,13 @@ def test_bc_segments_start_fresh_and_end_with_the_stop(ds, spawn):
     W = 12
     prep, _ = _bc_prepare(spawn, W)
     batch = StageData(ds, 8, 0).batch_at(0)
-    b = jax.device_get(batch["batch"])
+    b = jax.device_get(batch.questions)
     n = b.action_mask.sum(1)
     for level in (3, W, 40):
         seen = [set() for _ in n]
         for k in range(12):
             d = jax.device_get(prep(batch, jax.random.key(k), jnp.int32(level)))
-            mask, acts = np.asarray(d["mask"]).T, np.asarray(d["actions"]).T  # (B, W)
+            mask, acts = np.asarray(d.mask).T, np.asarray(d.actions).T  # (B, W)
             for i in np.flatnonzero(b.valid):
                 top = min(level, n[i], W)
                 di = int(mask[i].sum())
@@ -155,13 +154,13 @@ def test_bc_losses_weigh_the_expert_s_inflections(ds):
     agent = ctx.agent
     params = agent.init(jax.random.key(0), ("question", "navigator"))
     data = prep(batch, jax.random.key(0), jnp.int32(12))
-    q = agent.encode_question(params, data["tokens"], data["token_mask"])
-    rep = jax.device_get(agent.replay(params["navigator"], q, data["feats"], data["minds"], data["actions"]))
-    a, mask = np.asarray(data["actions"]), np.asarray(data["mask"])
+    q = agent.encode_question(params, data.tokens, data.token_mask)
+    rep = jax.device_get(agent.replay(params["navigator"], q, data.feats, data.minds, data.actions))
+    a, mask = np.asarray(data.actions), np.asarray(data.mask)
     planned, asked = rep.planned & mask, ~rep.forced & mask
     prev = np.concatenate([np.full_like(a[:1], -1), a[:-1]], 0)
     w = np.where(a != prev, ctx.config.inflection_weight, 1.0)
-    assert ctx.config.inflection_weight != 1.0 and (a == prev)[np.asarray(data["mask"])].any()
+    assert ctx.config.inflection_weight != 1.0 and (a == prev)[mask].any()
 
     def ce(logits, labels):
         lp = logits - np.log(np.exp(logits - logits.max(-1, keepdims=True)).sum(-1, keepdims=True)) - logits.max(-1, keepdims=True)
@@ -169,8 +168,9 @@ def test_bc_losses_weigh_the_expert_s_inflections(ds):
 
     want_p = (ce(rep.planner_logits, a) * w * planned).sum() / (w * planned).sum()
     want_c = (ce(rep.controller_logits, (~planned).astype(int)) * w * asked).sum() / (w * asked).sum()
-    _, m = bc.loss(ctx, params, data, {}, None)
-    np.testing.assert_allclose([m["planner_ce"], m["controller_ce"]], [want_p, want_c], rtol=1e-5)
+    total, terms, _ = bc.loss(ctx, params, bc.init_extra(ctx, params), data, None)
+    np.testing.assert_allclose([terms["planner_ce"], terms["controller_ce"]], [want_p, want_c], rtol=1e-5)
+    np.testing.assert_allclose(total, want_p + want_c, rtol=1e-5)
     plain_c = (ce(rep.controller_logits, (~planned).astype(int)) * asked).sum() / asked.sum()
     assert abs(want_c - plain_c) > 1e-4
 
@@ -199,7 +199,7 @@ def test_expert_rollout_rewards(ds):
     params = agent.init(jax.random.key(3))
     T = 16
     env = EQAEnv(EnvConfig(camera=camera_for(cfg.agent), max_actions=T))
-    batch = StageData(ds, 4, seed=0).batch_at(0)["batch"]
+    batch = StageData(ds, 4, seed=0).batch_at(0).questions
     eps = spawn_episodes(batch, jnp.zeros(4, jnp.int32))  # T-10
     # 0.25: the products are exact in float32; N_max 8 lies inside the expert's episode lengths here
     # (1 to 9 actions), so both sides of max(N_max - n, 0) are taken
@@ -269,36 +269,28 @@ def test_every_stage_moves_every_model_it_trains(mind_run):
         assert th.summary(mind_run)[s]["params_sha256"] == params_sha256(jax.device_get(final))
 
 
-def _fixed_batch_updates(ds, run, stage, cfg, n, batch_index=0):
-    """`n` updates of `stage` on the run's first batch with the update's randomness held fixed
-    (state.step reset to 0 before each: the same frames, noise and rollout keys), jitted exactly as
-    run_stage does (so a compiled update of the run is reused). Starts from what run_stage would."""
-    st = STAGE_DEFS[stage]
-    ctx = StageContext(Agent(cfg.agent), cfg.stage(stage), camera_for(cfg.agent), path_length=int(ds.config.max_actions))
-    dp = DataParallel()
-    frozen = dp.replicate(frozen_params(st, cfg, ctx.camera, run, None))
-    update_fn, optimizer = make_update(st, ctx)
-    state = template_state(st, ctx, jax.random.fold_in(jax.random.key(0), 1))
-    if st.init_from:
-        start = load_stage_params([run], st.init_from, cfg, ctx.camera, st.trains)
-        state = TrainState.create(start, optimizer, state.key, extra=state.extra)
-    state = dp.replicate(state)
-    update = dp.jit(update_fn, donate_argnums=(0,))
-    batch = dp.shard(StageData(ds, ctx.config.batch_size, 0, box_class=st.needs_box_classes).batch_at(batch_index))
-    out = []
-    for _ in range(n):  # (the state is donated: a new step array each time)
-        state, m = update(state.replace(step=dp.replicate(jnp.int32(0))), frozen, batch)
-        out.append(jax.device_get(m))
+def _fixed_batch_updates(ds, run, stage, cfg, n, folder, batch_index=0):
+    """`n` updates of `stage` on its first batch with the update's randomness held fixed
+    (state.step reset to 0 before each: the same frames, noise and rollout keys), built by
+    build_stage as run_stage builds it (so the run's compiled update is reused) in a fresh run
+    folder taking its frozen models (and a2c its start) from `run`."""
+    with build_stage(stage, ds, str(folder), cfg, init_from=str(run)) as built:
+        state, dp = built.state, built.dp
+        batch = dp.shard(built.batches.batch_at(batch_index))
+        out = []
+        for _ in range(n):  # (the state is donated: a new step array each time)
+            state, terms, m = built.update(state.replace(step=dp.replicate(jnp.int32(0))), built.frozen, batch)
+            out.append(jax.device_get({**terms, **m}))
     return out
 
 
-def test_vae_loss_decreases_on_a_fixed_batch(ds, mind_run):
+def test_vae_loss_decreases_on_a_fixed_batch(ds, mind_run, tmp_path):
     # The VAE's logged loss cannot show it: the reconstruction error is a sum over 64x64x3 pixels
     # that swings from one batch of frames to the next by more than many updates gain. On one
     # batch, with the update's randomness fixed, the same update (the run's config: 16 frames, lr
     # 1e-3) must fit it: every update lowers the loss, by 12% over 24 updates (measured). Whether
     # the VAE learned anything that holds on other frames: tests/test_learning.py.
-    ms = _fixed_batch_updates(ds, mind_run, "vae", th.run_config("mind"), 24)
+    ms = _fixed_batch_updates(ds, mind_run, "vae", th.run_config("mind"), 24, tmp_path / "vae")
     loss = np.array([m["loss"] for m in ms])
     assert np.isfinite(loss).all()
     assert (np.diff(loss) < 0).all(), loss.round(1).tolist()
@@ -309,14 +301,14 @@ def test_vae_loss_decreases_on_a_fixed_batch(ds, mind_run):
 EPISODE_KEYS = ("return", "r_p", "r_m", "r_f", "episode_length", "stop_rate", "d_T")
 
 
-def test_a2c_value_loss_decreases_on_a_fixed_batch(ds, mind_run):
+def test_a2c_value_loss_decreases_on_a_fixed_batch(ds, mind_run, tmp_path):
     # The actor-critic loss is no quantity that must fall: the policy term moves with the sampled
     # episodes and its sign with the advantages, and over the run's fresh batches of 4 episodes
     # not even the value loss falls reliably. What must fall is the critic's regression on fixed
     # episodes: one batch, the rollout's randomness fixed. The episodes then stay the same until
     # the updated policy samples another action somewhere (runs of 4 to 10 updates at lr 1e-3,
     # depending on the host's floating point); while they do, every update lowers the value loss.
-    ms = _fixed_batch_updates(ds, mind_run, "a2c", th.run_config("mind"), 12)
+    ms = _fixed_batch_updates(ds, mind_run, "a2c", th.run_config("mind"), 12, tmp_path / "a2c")
     v = np.array([m["value_loss"] for m in ms])
     assert np.isfinite(v).all() and v[0] > 0
     # the longest run of consecutive updates that rolled out the same episodes (the first update
@@ -378,21 +370,21 @@ def test_bc_curriculum_in_a_run(tiny, mind_run, tmp_path):
 
 @pytest.mark.parametrize("stage", STAGES)
 def test_each_update_compiles_once(tiny, mind_run, tmp_path, stage):
-    """A few updates of each stage through run_stage (qa validating after every update, so the
-    early-stopping record it writes into the state comes back into the next update): the jitted
-    update was traced and compiled once, and never again in steady state."""
+    """A few updates of each stage through build_stage and the generic loop (qa validating after
+    every update, so the early-stopping record it writes into the state comes back into the next
+    update): the jitted update was traced and compiled once, and never again in steady state."""
     from mindjax.train import loop
 
     extra = {"qa.val_every": 1} if stage == "qa" else {}
     cfg = th.run_config("mind", **extra)
     steps = 4
-    run_stage(stage, tiny, str(tmp_path / "run"), cfg, steps=steps, quiet=True, init_from=mind_run)
-    # the very jitted update run_stage used (one per stage, context and devices in a process)
-    scfg = dataclasses.replace(cfg.stage(stage), steps=steps)
-    ds = load_dataset(tiny)
-    ctx = StageContext(Agent(cfg.agent), scfg, camera_for(cfg.agent), path_length=int(ds.config.max_actions))
-    update = loop.jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat))
+    with build_stage(stage, tiny, str(tmp_path / "run"), cfg, steps=steps, init_from=mind_run) as built:
+        entry = train_stage(built, quiet=True)
+    assert entry["final_step"] == steps
+    update, ctx, scfg = built.update, built.ctx, built.ctx.config
     assert update._cache_size() == 1, f"{stage}: the update was compiled {update._cache_size()} times"
+    # the update of every run of this stage and context in the process (a later seed, a resume)
+    assert loop.jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat)) is update
     # a run that differs only in the loop's fields (budget, cadence, questions) shares that update
     other = dataclasses.replace(ctx, config=dataclasses.replace(scfg, steps=7, log_every=3, checkpoint_every=2,
                                                                 split="val", questions=5))

@@ -9,7 +9,8 @@ import json
 import os
 import sys
 
-from mindjax.train.config import STAGES, load_config
+from mindjax.train.config import load_config
+from mindjax.train.registry import STAGES
 
 # the small agent and short windows / rollouts every training test uses
 SMALL = {"agent.size": "small", "bc.window": 12, "a2c.max_actions": 12, "reinforce.max_actions": 12}

@@ -112,9 +112,6 @@ def chance_accuracy(dataset: Dataset) -> dict:
     return {t: dataset.report["blindfold"][which][t]["chance"] for t in QUESTION_TYPES}
 
 
-NAV_STAGES = ("a2c", "reinforce", "bc")
-
-
 # models the answer itself never reads: a scripted driver (expert, random, forward) needs no trained
 # navigator, so an evaluation of the answerer alone can run before any navigation stage
 _DRIVER_ONLY = ("navigator", "question", "vae", "imagery")
@@ -138,7 +135,8 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
     from mindjax.train.agent import AgentConfig
     from mindjax.train.checkpoint import config_from_dict
     from mindjax.train.config import TrainConfig
-    from mindjax.train.loop import PRODUCERS, camera_for, load_stage_params
+    from mindjax.train.loop import camera_for, load_stage_params
+    from mindjax.train.registry import NAV_STAGES, PRODUCERS
 
     cfg_path = os.path.join(run, "config.json")
     if not os.path.isfile(cfg_path):
@@ -160,11 +158,7 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
                              f"(or evaluate the answerer alone with --driver expert)")
     elif nav_stage not in summary:
         raise ValueError(f"{run!r}: stage {nav_stage!r} has not finished (finished: {sorted(summary)})")
-    uses = ["qa", "question", "navigator"]
-    if agent_cfg.variant != "blindfold":
-        uses.append("perception")
-    if agent_cfg.variant == "mind":
-        uses += ["vae", "imagery"]
+    uses = agent_cfg.models
     if models is None:
         models = uses
     elif set(models) - set(uses):

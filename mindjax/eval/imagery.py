@@ -104,7 +104,7 @@ def trained_ahead(run: str) -> int:
     import json
     import os
 
-    from mindjax.train.config import ImageryStageConfig
+    from mindjax.train.imagery import ImageryStageConfig
     from mindjax.train.loop import run_roots
     from mindjax.train.runs import RunDir
 

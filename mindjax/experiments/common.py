@@ -28,8 +28,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from mindjax.eval.metrics import LEVELS
-
-PRETRAIN_STAGES = ("perception", "vae", "imagery", "qa")
+from mindjax.train.registry import PRETRAIN_STAGES, STAGES
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,12 +48,12 @@ class Budget:
 BUDGETS = {
     # the test suite's: every code path once, in a minute or two
     "smoke": Budget("smoke", "tiny", "small", (0, 1),
-                    {"perception": 2, "vae": 2, "imagery": 2, "qa": 2, "bc": 2, "a2c": 2, "reinforce": 2},
+                    {s: 2 for s in STAGES},
                     {"a2c.spawn_levels": ["T-10", "T-30"], "reinforce.spawn_levels": ["T-10", "T-30"],
                      "bc.window": 8, "a2c.max_actions": 8, "reinforce.max_actions": 8,
-                     **{f"{s}.batch_size": 4 for s in ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")},
+                     **{f"{s}.batch_size": 4 for s in STAGES},
                      # every update's metrics in metrics.jsonl (the suite reads them)
-                     **{f"{s}.log_every": 1 for s in ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")},
+                     **{f"{s}.log_every": 1 for s in STAGES},
                      "imagery.window": 8,
                      # two updates read far fewer frames than the split's paths hold: render them instead
                      "bc.cache": False, "imagery.cache": False},
@@ -159,7 +158,7 @@ class Experiment:
         src = self.run(init_from) if init_from else None
         for st in stages:
             self.say(f"{name}: {st}")
-            run_stage(st, self.ds, path, cfg, seed=seed, steps=self.budget.steps[st], quiet=self.quiet, init_from=src)
+            run_stage(st, self.ds, path, cfg, seed=seed, steps=self.budget.steps.get(st), quiet=self.quiet, init_from=src)
         return path
 
     def pretrain(self) -> str:

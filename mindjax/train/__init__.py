@@ -1,11 +1,16 @@
 """Training: the agent, the seven stages, and what they share.
 
     agent       AgentConfig / Agent: the models wired together (variants pacman, mind, blindfold)
-    config      TrainConfig and the stage configs; load_config(variant, size, overrides)
-    stage       Stage, make_update: prepare (no grad) -> loss (grad) -> clip + Adam, jitted by the caller
-    perception, vae, imagery, qa, bc, a2c, reinforce   one module per stage (each defines STAGE)
+    stage       Stage (what a stage declares), StageConfig, StageBatch, make_update:
+                prepare (no grad) -> loss (grad) -> clip + Adam, jitted by the caller
+    perception, vae, imagery, qa, bc, a2c, reinforce   one module per stage: its config class, its
+                Data / Extra, prepare, loss, and STAGE
+    registry    the stages in pipeline order (MODULES) and what is derived: STAGES, STAGE_CONFIGS,
+                PRODUCERS, NAV_STAGES, PRETRAIN_STAGES
+    config      TrainConfig (one section per registered stage); load_config(variant, size, overrides)
     episodes    run_episodes: the agent in a batch of houses, one lax.scan (a2c, reinforce, evaluation)
-    loop        run_stage: run folder, frozen models, resume, NaN guard, progress, summary
+    loop        build_stage (state, frozen models, jitted update, batches) and train_stage (the generic
+                loop: NaN guard on every loss term, validation, checkpoints, summary); run_stage = both
     parallel    DataParallel (jax.sharding mesh over the batch axis), initialize_distributed
 
     advantage   gae (reverse lax.scan), discounted_returns, MovingAverageBaseline
@@ -28,7 +33,7 @@ from mindjax.train.runs import RunDir
 from mindjax.train.agent import Agent, AgentConfig, VARIANTS
 from mindjax.train.config import STAGES, TrainConfig, load_config, read_config_file
 from mindjax.train.episodes import Episodes, Trajectory, run_episodes, spawn_episodes
-from mindjax.train.loop import StageOrderError, run_stage
+from mindjax.train.loop import BuiltStage, StageOrderError, build_stage, run_stage, train_stage
 from mindjax.train.parallel import DataParallel, initialize_distributed
 
 __all__ = [
@@ -37,6 +42,7 @@ __all__ = [
     "TrainState", "Checkpoints", "CheckpointConfigError", "NonFiniteLossError", "check_finite",
     "params_sha256", "config_to_dict", "config_differences",
     "RunDir", "Agent", "AgentConfig", "VARIANTS", "STAGES", "TrainConfig", "load_config", "read_config_file",
-    "Episodes", "Trajectory", "run_episodes", "spawn_episodes", "run_stage", "StageOrderError",
+    "Episodes", "Trajectory", "run_episodes", "spawn_episodes", "run_stage", "build_stage", "train_stage",
+    "BuiltStage", "StageOrderError",
     "DataParallel", "initialize_distributed",
 ]

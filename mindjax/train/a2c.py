@@ -12,16 +12,31 @@ decision where it was asked)."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.train import rl
 from mindjax.train.advantage import gae
 from mindjax.train.stage import Stage, masked_mean
 
 
-def loss(ctx, params, data, extra, key):
-    cfg, traj = ctx.config, data["traj"]
+@dataclasses.dataclass(frozen=True)
+class A2CStageConfig(rl.RLStageConfig):
+    gae_lambda: float = 1.0  # the paper's
+    value_coef: float = 0.5
+
+    def __post_init__(self):
+        super().__post_init__()
+        if not 0 <= self.gae_lambda <= 1:
+            checks.bad(self, "gae_lambda", "must lie in [0, 1]")
+        checks.number(self, "value_coef", allow_zero=True)
+
+
+def loss(ctx, params, extra, data, key):
+    cfg, traj = ctx.config, data.traj
     logp, ent, values, mask = rl.log_probs(ctx, params, data)
     v = jax.lax.stop_gradient(values)
     adv = gae(traj.rewards, v, jnp.zeros_like(v[0]), traj.done, gamma=cfg.gamma, lam=cfg.gae_lambda,
@@ -31,11 +46,13 @@ def loss(ctx, params, data, extra, key):
     value_loss = masked_mean(0.5 * (jax.lax.stop_gradient(adv.returns) - values) ** 2, mask)
     entropy = masked_mean(ent, mask)
     total = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
-    return total, {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
-                   "advantage": masked_mean(a, mask), "advantage_abs": masked_mean(jnp.abs(a), mask),
-                   "value": masked_mean(v, mask), **rl.summary(data)}
+    terms = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy}
+    metrics = {"advantage": masked_mean(a, mask), "advantage_abs": masked_mean(jnp.abs(a), mask),
+               "value": masked_mean(v, mask), **rl.summary(data)}
+    return total, terms, metrics
 
 
-STAGE = Stage(name="a2c", trains=("navigator", "question"), needs=("perception", "vae", "imagery", "qa"),
-              prepare=rl.prepare, loss=loss, key_metric="return", init_from="bc",
+STAGE = Stage(name="a2c", config=A2CStageConfig, trains=("navigator", "question"),
+              needs=("perception", "vae", "imagery", "qa"), prepare=rl.prepare, loss=loss, Data=rl.Data,
+              key_metric="return", init_from="bc",
               frames=lambda ctx: ctx.config.batch_size * ctx.config.max_actions)

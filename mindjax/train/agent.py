@@ -42,9 +42,13 @@ from mindjax.models import imagery as imagery_lib
 from mindjax.models.navigator import PolicyCarry, PolicyOutput
 
 VARIANTS = ("pacman", "mind", "blindfold")
+SIZES = ("paper", "small")  # AgentConfig.create's model sizes
 MODEL_NAMES = ("perception", "vae", "imagery", "question", "navigator", "qa")
 _MODEL_TYPES = {"perception": PerceptionCNN, "vae": VAE, "imagery": ImageryModel, "question": QuestionEncoder,
                 "navigator": Navigator, "qa": QAModel}
+# the models each variant has: PACMAN has no MIND module (vae, imagery), the blindfold no eyes
+VARIANT_MODELS = {"mind": MODEL_NAMES, "pacman": ("perception", "question", "navigator", "qa"),
+                  "blindfold": ("question", "navigator", "qa")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,6 +88,11 @@ class AgentConfig:
     def uses_mind(self) -> bool:
         return self.variant == "mind"
 
+    @property
+    def models(self) -> tuple[str, ...]:
+        """The models this variant has (VARIANT_MODELS), in MODEL_NAMES order."""
+        return VARIANT_MODELS[self.variant]
+
     @classmethod
     def create(cls, variant: str = "mind", *, vocab_size: int = 128, num_answers: int = 172, max_len: int = 16,
                image_size: int = 64, size: str = "paper") -> "AgentConfig":
@@ -91,7 +100,7 @@ class AgentConfig:
         LSTM 512, 5 gaussians); size="small": narrow layers for tests and quick CPU runs."""
         if variant not in VARIANTS:
             checks.bad(cls, "variant", f"must be one of {list(VARIANTS)}", variant)
-        if size not in ("paper", "small"):
+        if size not in SIZES:
             checks.bad(cls, "size", "must be 'paper' or 'small'", size)
         small = size == "small"
         latent = 32 if small else 128

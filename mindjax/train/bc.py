@@ -33,18 +33,63 @@ weighting* (Wijmans et al., CVPR 2019): a step whose expert action differs from 
 
 from __future__ import annotations
 
+import dataclasses
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.actions import STOP
 from mindjax.train.agent import imagery_states
 from mindjax.train.cache import path_poses
-from mindjax.train.stage import Stage, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
+from mindjax.train.stage import Stage, StageConfig, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
 
 
-def init_extra(ctx):
-    return {"level": jnp.int32(ctx.config.curriculum_start), "acc_sum": jnp.float32(0.0), "acc_count": jnp.int32(0),
-            "checks": jnp.int32(0)}
+@dataclasses.dataclass(frozen=True)
+class BCStageConfig(StageConfig):
+    lr: float = 1e-3
+    window: int = 50  # actions per segment (static shape): the farthest spawn from the end, the last level
+    spawn: str = "uniform"  # a segment's fresh start: "uniform" in 1 .. level actions before the end, or "level"
+    inflection_weight: float = 3.2  # loss weight of steps where the expert's action changes (1: off); Wijmans et al.
+    curriculum_start: int = 5  # actions from the target at the first level
+    curriculum_step: int = 5  # back off this many more actions once a level is mastered
+    master_accuracy: float = 0.9  # mastered: teacher-forced greedy action accuracy over a check window
+    check_every: int = 20  # updates per mastery check (the accuracy is averaged over them)
+    level_patience: int = 0  # > 0: a level held for this many checks advances anyway (0: mastery only)
+
+    def __post_init__(self):
+        super().__post_init__()
+        checks.positive_int(self, "window", "curriculum_start", "curriculum_step", "check_every")
+        checks.non_negative_int(self, "level_patience")
+        if not 0 < self.master_accuracy <= 1:
+            checks.bad(self, "master_accuracy", "must lie in (0, 1]")
+        checks.one_of(self, "spawn", ("uniform", "level"))
+        checks.number(self, "inflection_weight")
+
+
+class Data(NamedTuple):  # time-major (W, B, ...) segments
+    feats: jax.Array  # (W, B, ...) the navigator's frame features
+    minds: jax.Array  # (W, B, H) the imagery LSTM's state after each step (zeros without MIND)
+    actions: jax.Array  # (W, B) the expert's actions
+    mask: jax.Array  # (W, B) the step lies on the segment
+    tokens: jax.Array  # (B, Lq)
+    token_mask: jax.Array  # (B, Lq)
+
+
+class Extra(NamedTuple):
+    """The curriculum (checkpointed): the level, the accuracy window since the last check, the
+    checks held at this level."""
+
+    level: jax.Array
+    acc_sum: jax.Array
+    acc_count: jax.Array
+    checks: jax.Array
+
+
+def init_extra(ctx, params):
+    return Extra(level=jnp.int32(ctx.config.curriculum_start), acc_sum=jnp.float32(0.0), acc_count=jnp.int32(0),
+                 checks=jnp.int32(0))
 
 
 def curriculum_update(extra, accuracy, step, config, max_level: int):
@@ -52,26 +97,25 @@ def curriculum_update(extra, accuracy, step, config, max_level: int):
     `curriculum_step` actions if the window's mean accuracy reaches `master_accuracy` (or, with
     `level_patience` > 0, once the level has been held for that many checks).
     Returns (extra, mastered, forced)."""
-    s = extra["acc_sum"] + accuracy
-    c = extra["acc_count"] + 1
+    s = extra.acc_sum + accuracy
+    c = extra.acc_count + 1
     check = (step % config.check_every) == 0
     mastered = check & (s / jnp.maximum(c, 1) >= config.master_accuracy)
-    checks = extra["checks"] + check.astype(jnp.int32)
-    forced = check & ~mastered & (config.level_patience > 0) & (checks >= config.level_patience)
+    held = extra.checks + check.astype(jnp.int32)
+    forced = check & ~mastered & (config.level_patience > 0) & (held >= config.level_patience)
     up = mastered | forced
-    level = jnp.where(up, jnp.minimum(extra["level"] + config.curriculum_step, max_level), extra["level"])
-    new = {"level": level.astype(jnp.int32), "acc_sum": jnp.where(check, 0.0, s).astype(jnp.float32),
-           "acc_count": jnp.where(check, 0, c).astype(jnp.int32),
-           "checks": jnp.where(up, 0, checks).astype(jnp.int32)}
+    level = jnp.where(up, jnp.minimum(extra.level + config.curriculum_step, max_level), extra.level)
+    new = Extra(level=level.astype(jnp.int32), acc_sum=jnp.where(check, 0.0, s).astype(jnp.float32),
+                acc_count=jnp.where(check, 0, c).astype(jnp.int32), checks=jnp.where(up, 0, held).astype(jnp.int32))
     return new, mastered, forced
 
 
-def prepare(ctx, params, batch, key, extra):
+def prepare(ctx, params, extra, batch, key):
     agent, cfg = ctx.agent, ctx.config
-    b = batch["batch"]
+    b = batch.questions
     W = cfg.window
     n = n_actions(b)
-    top = jnp.maximum(jnp.minimum(jnp.minimum(extra["level"], n), W), 1)
+    top = jnp.maximum(jnp.minimum(jnp.minimum(extra.level, n), W), 1)
     if cfg.spawn == "uniform":
         d = jax.random.randint(key, n.shape, 1, top + 1)
     else:
@@ -90,8 +134,7 @@ def prepare(ctx, params, batch, key, extra):
         minds = imagery_states(agent.imagery, params["imagery"], tm(frames["codes"]), actions)
     else:
         minds = jnp.zeros(actions.shape + (agent.config.imagery.hidden,), jnp.float32)
-    return {"feats": feats, "minds": minds, "actions": actions, "mask": mask, "tokens": b.tokens,
-            "token_mask": b.token_mask}
+    return Data(feats=feats, minds=minds, actions=actions, mask=mask, tokens=b.tokens, token_mask=b.token_mask)
 
 
 def inflection_weights(actions, weight):
@@ -101,12 +144,12 @@ def inflection_weights(actions, weight):
     return jnp.where((actions != prev) | (jnp.arange(actions.shape[0]) == 0)[:, None], jnp.float32(weight), 1.0)
 
 
-def loss(ctx, params, data, extra, key):
+def loss(ctx, params, extra, data, key):
     agent = ctx.agent
-    q = agent.encode_question(params, data["tokens"], data["token_mask"])
+    q = agent.encode_question(params, data.tokens, data.token_mask)
     # the expert's actions teacher-force the policy's own step: it says where the planner chose
-    rep = agent.replay(params["navigator"], q, data["feats"], data["minds"], data["actions"])
-    a, mask = data["actions"], data["mask"]
+    rep = agent.replay(params["navigator"], q, data.feats, data.minds, data.actions)
+    a, mask = data.actions, data.mask
     planned, asked = rep.planned & mask, ~rep.forced & mask
     w = inflection_weights(a, ctx.config.inflection_weight)
     planner_ce = masked_mean(cross_entropy(rep.planner_logits, a), planned * w)
@@ -116,10 +159,11 @@ def loss(ctx, params, data, extra, key):
     keeps = asked & (jnp.argmax(rep.controller_logits, -1) == 1)
     greedy = jnp.where(keeps, prev, jnp.argmax(rep.planner_logits, -1))
     acc = masked_mean((greedy == a).astype(jnp.float32), mask)
-    total = planner_ce + controller_ce
-    return total, {"planner_ce": planner_ce, "controller_ce": controller_ce, "action_accuracy": acc,
-                   "planner_accuracy": masked_mean((jnp.argmax(rep.planner_logits, -1) == a).astype(jnp.float32), planned),
-                   "stop_recall": masked_mean((greedy == STOP).astype(jnp.float32), mask & (a == STOP))}
+    terms = {"planner_ce": planner_ce, "controller_ce": controller_ce}
+    metrics = {"action_accuracy": acc,
+               "planner_accuracy": masked_mean((jnp.argmax(rep.planner_logits, -1) == a).astype(jnp.float32), planned),
+               "stop_recall": masked_mean((greedy == STOP).astype(jnp.float32), mask & (a == STOP))}
+    return planner_ce + controller_ce, terms, metrics
 
 
 def cache_poses(ctx, n):
@@ -137,10 +181,12 @@ def frozen_frames(ctx, params, rgb):
 
 def after_update(ctx, extra, metrics, step):
     new, mastered, forced = curriculum_update(extra, metrics["action_accuracy"], step, ctx.config, ctx.path_length)
-    return new, {"curriculum_level": new["level"], "mastered": mastered.astype(jnp.float32),
+    return new, {"curriculum_level": new.level, "mastered": mastered.astype(jnp.float32),
                  "curriculum_forced": forced.astype(jnp.float32)}
 
 
-STAGE = Stage(name="bc", trains=("navigator", "question"), needs=("perception", "vae", "imagery"), prepare=prepare,
-              loss=loss, key_metric="action_accuracy", frames=lambda ctx: ctx.config.batch_size * ctx.config.window,
-              init_extra=init_extra, after_update=after_update, cache_poses=cache_poses, frozen_frames=frozen_frames)
+STAGE = Stage(name="bc", config=BCStageConfig, trains=("navigator", "question"), needs=("perception", "vae", "imagery"),
+              prepare=prepare, loss=loss, Data=Data, Extra=Extra, key_metric="action_accuracy",
+              frames=lambda ctx: ctx.config.batch_size * ctx.config.window, init_extra=init_extra,
+              after_update=after_update, cache_poses=cache_poses, frozen_frames=frozen_frames,
+              summary=("curriculum_level",))

@@ -11,7 +11,7 @@ every pose through the VAE) declares two functions on its `Stage`:
 
 `build_cache` renders each needed pose once (in fixed chunks of poses, one compilation), runs
 `frozen_frames` on it and keeps the outputs compactly, one row per pose; `StageData` then hands a
-batch its questions' rows as `batch["cache"]` = {leaf: (B, K, ...)} (zeros where the index is -1),
+batch its questions' rows as `batch.cache` = {leaf: (B, K, ...)} (zeros where the index is -1),
 and `prepare` reads them instead of rendering and encoding again. The update is the same function
 of the same numbers either way (a test checks that the trained parameters agree to float
 tolerance); `StageConfig.cache=False` turns it off. The cache lives in memory, keyed by the stage,

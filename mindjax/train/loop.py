@@ -3,6 +3,10 @@ checkpoints, resume, the NaN guard, progress and the summary.
 
     run_stage("vae", data="data/tiny", run="runs/r1", config=load_config("mind"), seed=0)
 
+    with build_stage("vae", "data/tiny", "runs/r1", cfg) as built:   # the same, in parts
+        state, terms, metrics = built.update(built.state, built.frozen, built.dp.shard(built.batches.batch_at(0)))
+        entry = train_stage(built)                                    # the generic loop
+
 - The run folder (`mindjax.train.runs.RunDir`) holds config.json = the agent config and the
   dataset's fingerprint; a folder written for another agent or dataset is refused, naming the
   field. Each stage checkpoints into `checkpoints/<stage>/` with its own config (the agent, the
@@ -13,8 +17,9 @@ checkpoints, resume, the NaN guard, progress and the summary.
 - The batch of update s is a function of (seed, s) and the update's randomness of the state, so
   a run killed at any point and started again continues from its last checkpoint and ends with
   the same parameters, bit for bit (on one CPU).
-- Every update's losses are checked; a NaN or inf raises NonFiniteLossError (naming the step
-  and the loss term) before anything is saved, so the last checkpoint stays the last good one.
+- Every loss term of every update (the `terms` of Stage.loss, and their sum "loss") and the
+  gradient norm are checked; a NaN or inf raises NonFiniteLossError (naming the step and the
+  term) before anything is saved, so the last checkpoint stays the last good one.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import hashlib
 import os
 import sys
 import time
-from typing import Optional
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
@@ -36,23 +41,16 @@ from mindjax.data.storage import MANIFEST, Dataset, load_dataset
 from mindjax.models.perception import box_classes
 from mindjax.scenes.house import generate_house
 from mindjax.sim.camera import CameraConfig
-from mindjax.train import a2c, bc, imagery, perception, qa, reinforce, vae
 from mindjax.train.agent import Agent, AgentConfig
 from mindjax.train.cache import build_cache
 from mindjax.train.checkpoint import (
     Checkpoints, CheckpointConfigError, TrainState, check_finite, config_to_dict, params_sha256,
 )
-from mindjax.train.config import STAGES, TrainConfig
+from mindjax.train.config import TrainConfig
 from mindjax.train.parallel import DataParallel
+from mindjax.train.registry import PRODUCERS, STAGE_DEFS, STAGES
 from mindjax.train.runs import RunDir, write_json_atomic
-from mindjax.train.stage import Stage, StageContext, make_update
-
-STAGE_DEFS: dict[str, Stage] = {s.name: s for s in (perception.STAGE, vae.STAGE, imagery.STAGE, qa.STAGE, bc.STAGE,
-                                                    a2c.STAGE, reinforce.STAGE)}
-assert tuple(STAGE_DEFS) == STAGES
-# which stage's final parameters stand for a model, latest first
-PRODUCERS = {"perception": ("perception",), "vae": ("vae",), "imagery": ("imagery",), "qa": ("qa",),
-             "navigator": ("a2c", "reinforce", "bc"), "question": ("a2c", "reinforce", "bc")}
+from mindjax.train.stage import Stage, StageBatch, StageContext, Validation, make_optimizer, make_update
 # sub-configs a model's parameters were trained against besides its own, checked when they are
 # loaded: the imagery model reads and predicts the codes of the VAE its stage had frozen
 CONFIG_READS = {"imagery": ("vae",)}
@@ -99,7 +97,7 @@ class StageData:
                  questions: int = 0):
         self.loader = Loader(ds, split, batch_size)
         self.split_name, self.dataset_fingerprint = split, dataset_fingerprint(ds)
-        self.cache = None  # a FrozenCache (mindjax.train.cache): its rows are handed out as batch["cache"]
+        self.cache = None  # a FrozenCache (mindjax.train.cache): its rows are handed out as batch.cache
         if questions:
             if questions > len(self.loader.indices):
                 raise ValueError(f"questions: the {split!r} split has {len(self.loader.indices)} questions, "
@@ -116,7 +114,7 @@ class StageData:
             self.box_class = np.stack([box_classes(generate_house(int(s), hc), mb) for s in sp.house_seed])
             self.house = sp.questions["house"]
 
-    def batch_at(self, step: int) -> dict:
+    def batch_at(self, step: int) -> StageBatch:
         n = len(self.loader)
         epoch, i = divmod(int(step), n)
         if self._order[0] != epoch:
@@ -127,12 +125,9 @@ class StageData:
         if len(idx) < b:
             valid = np.r_[valid, np.zeros(b - len(idx), bool)]
             idx = np.r_[idx, np.resize(order, b - len(idx))]
-        out = {"batch": self.loader.batch(idx, valid)}
-        if self.cache is not None:
-            out["cache"] = self.cache.gather(idx)
-        if self.box_class is not None:
-            out["box_class"] = jnp.asarray(self.box_class[self.house[idx]])
-        return out
+        return StageBatch(questions=self.loader.batch(idx, valid),
+                          cache=None if self.cache is None else self.cache.gather(idx),
+                          box_class=None if self.box_class is None else jnp.asarray(self.box_class[self.house[idx]]))
 
 
 # ----------------------------------------------------------------------------- parameters
@@ -141,20 +136,10 @@ def _validates(stage: Stage, scfg) -> bool:
     return stage.validate is not None and getattr(scfg, "val_every", 0) > 0
 
 
-def _val_extra(params) -> dict:
-    """The early-stopping record of a validated stage, carried (and checkpointed) in state.extra."""
-    return {"best": jnp.float32(-1.0), "best_step": jnp.int32(0), "stale": jnp.int32(0), "stopped": jnp.bool_(False),
-            "params": jax.tree.map(jnp.copy, params)}  # its own buffers: the state is donated to the update
-
-
 def template_state(stage: Stage, ctx: StageContext, key) -> TrainState:
-    from mindjax.train.stage import make_optimizer
-
+    """A fresh state of `stage`: its models initialised from `key`, its Extra from `init_extra`."""
     params = ctx.agent.init(key, stage.trains)
-    extra = stage.init_extra(ctx)
-    if _validates(stage, ctx.config):
-        extra = {**extra, "val": _val_extra(params)}
-    return TrainState.create(params, make_optimizer(ctx.config), key, extra=extra)
+    return TrainState.create(params, make_optimizer(ctx.config), key, extra=stage.init_extra(ctx, params))
 
 
 def _finished(run_path: str, stage: str) -> bool:
@@ -257,10 +242,10 @@ def _jitted_validation(stage: Stage, ctx: StageContext):
 
     def score(params, frozen, extra, batch):
         everything = {**frozen, **params}
-        data = stage.prepare(ctx, everything, batch, jax.random.key(0), extra)
-        _, metrics = stage.loss(ctx, everything, data, extra, None)
-        n = jnp.sum(batch["batch"].valid.astype(jnp.float32))
-        return metrics[stage.validate] * n, n
+        data = stage.prepare(ctx, everything, extra, batch, jax.random.key(0))
+        _, terms, metrics = stage.loss(ctx, everything, extra, data, None)
+        n = jnp.sum(batch.questions.valid.astype(jnp.float32))
+        return {**terms, **metrics}[stage.validate] * n, n
 
     return jax.jit(score)
 
@@ -282,12 +267,49 @@ def _progress(total, initial, desc, quiet):
     return tqdm(total=total, initial=initial, desc=desc, unit="upd", dynamic_ncols=True, file=sys.stderr)
 
 
-def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfig, seed: int = 0,
-              steps: Optional[int] = None, quiet: bool = False, init_from: Optional[str] = None,
-              devices=None, cache_dir: Optional[str] = None) -> dict:
-    """Train one stage to `steps` updates (default: the stage config's), resuming the run's
-    checkpoint of that stage when there is one. Returns the stage's summary entry. `cache_dir`:
-    keep the stage's frozen-input cache in files there (mindjax.train.cache), not only in memory."""
+@dataclasses.dataclass
+class BuiltStage:
+    """A stage ready to train (what `build_stage` returns, what `train_stage` runs): the initial
+    state (resumed from the last checkpoint when there is one, `step0` updates done), the frozen
+    parameters, the jitted update `(state, frozen, batch) -> (state, terms, metrics)` and the
+    batches (`batches.batch_at(step)`, sharded with `dp.shard`). It holds the stage's checkpoint
+    manager open: use it as a context manager (or close `checkpoints`)."""
+
+    stage: Stage
+    ctx: StageContext
+    config: TrainConfig
+    seed: int
+    state: TrainState
+    step0: int
+    frozen: dict
+    update: Callable
+    batches: "StageData"
+    val_batches: Optional["StageData"]
+    run: RunDir
+    checkpoints: Checkpoints
+    dp: DataParallel
+    dataset: Dataset
+    init_from: Optional[str]
+
+    @property
+    def validating(self) -> bool:
+        return self.val_batches is not None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):  # (without `with`: built.checkpoints.close())
+        self.checkpoints.close()
+
+
+def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfig, seed: int = 0,
+                steps: Optional[int] = None, init_from: Optional[str] = None, devices=None,
+                cache_dir: Optional[str] = None, quiet: bool = True) -> BuiltStage:
+    """Set up stage `stage_name` in run folder `run` (created, or checked against this config): its
+    frozen models from the finished stages of the run (or of `init_from`), its initial state (from
+    the stage it starts from, then resumed from its last checkpoint), its jitted update and its
+    batches (with the frozen-input cache built, kept in files under `cache_dir` if given).
+    `steps` overrides the stage config's budget."""
     if stage_name not in STAGE_DEFS:
         raise ValueError(f"unknown stage {stage_name!r}; stages: {list(STAGES)}")
     stage = STAGE_DEFS[stage_name]
@@ -303,21 +325,19 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
     write_json_atomic(os.path.join(rd.path, f"config-{stage_name}.json"),
                       {"stage": stage_name, "config": config_to_dict(scfg), "seed": int(seed), "init_from": init_from})
     camera = camera_for(config.agent)
-    agent = Agent(config.agent)
-    ctx = StageContext(agent, scfg, camera, path_length=int(ds.config.max_actions))
+    ctx = StageContext(Agent(config.agent), scfg, camera, path_length=int(ds.config.max_actions))
     dp = DataParallel(devices)
     dp.check_batch_size(scfg.batch_size, f"{type(scfg).__name__}.batch_size")
 
     frozen = dp.replicate(frozen_params(stage, config, camera, rd.path, init_from))
-    key = jax.random.key(seed)
-    state = template_state(stage, ctx, jax.random.fold_in(key, 1))
+    state = template_state(stage, ctx, jax.random.fold_in(jax.random.key(seed), 1))
     if stage.init_from:
-        start = load_stage_params([rd.path] + ([os.path.abspath(init_from)] if init_from else []), stage.init_from,
-                                  config, camera, stage.trains)
+        start = load_stage_params([rd.path] + ([init_from] if init_from else []), stage.init_from, config, camera,
+                                  stage.trains)
         if not start:
             raise StageOrderError(f"stage {stage_name!r} starts from the {stage.init_from!r} stage's parameters: "
                                   f"run `mindjax train {stage.init_from}` in {rd.path!r} first (or pass --from RUN_DIR)")
-        state = TrainState.create(start, make_update(stage, ctx)[1], state.key, extra=state.extra)
+        state = TrainState.create(start, make_optimizer(scfg), state.key, extra=state.extra)
     ck = Checkpoints(os.path.join(rd.checkpoint_dir, stage_name), stage_checkpoint_config(config, stage_name, seed),
                      max_to_keep=2)
     try:
@@ -328,92 +348,119 @@ def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfi
         update = jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
         batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
                             questions=scfg.questions)
-        validating = _validates(stage, scfg)
-        val_batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val") if validating else None
+        val_batches = (StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val")
+                       if _validates(stage, scfg) else None)
         if stage.frozen_frames is not None and scfg.cache and stage.needed(config.agent.variant):
-            for data in (batches, val_batches):
-                if data is not None:
-                    data.cache = build_cache(stage, ctx, frozen, data, progress=not quiet, directory=cache_dir)
-        stopped = validating and bool(jax.device_get(state.extra["val"]["stopped"]))
-        bar = _progress(scfg.steps, step0, f"{stage_name}", quiet)
-        frames_per_update = stage.frames(ctx)
-        last = {}
-        t_log, n_log = time.monotonic(), 0
-        t_start = time.monotonic()
-        for step in range(step0, scfg.steps if not stopped else step0):
-            state, metrics = update(state, frozen, dp.shard(batches.batch_at(step)))
-            metrics = jax.device_get(metrics)
-            losses = {k: v for k, v in metrics.items() if "loss" in k or k in ("recon", "kl", "nll", "ce", "rgb",
-                                                                              "depth", "semantic")}
-            check_finite(losses, step + 1)
-            # then the gradient: a finite loss with a NaN/inf gradient has just made the parameters
-            # NaN, and they must not be checkpointed as the last good state
-            check_finite({"grad_norm": metrics["grad_norm"]}, step + 1)
-            n_log += 1
-            done = step + 1
-            if validating and (done % scfg.val_every == 0 or done == scfg.steps):
-                state, val = _validation_check(stage, ctx, scfg, state, frozen, val_batches, done)
-                metrics = {**metrics, **val}
-                stopped = bool(val["val_stopped"])
-            last = metrics
-            finish = done == scfg.steps or stopped
-            if validating and finish:  # the stage's result: its best parameters on val
-                state = state.replace(params=state.extra["val"]["params"])
-            if done % scfg.log_every == 0 or finish:
-                dt = time.monotonic() - t_log
-                rec = {k: v for k, v in metrics.items()}
-                rec["frames_per_s"] = frames_per_update * n_log / max(dt, 1e-9)
-                rec["updates_per_s"] = n_log / max(dt, 1e-9)
-                rd.log(done, rec, stage_name)
-                t_log, n_log = time.monotonic(), 0
-                if bar is not None:
-                    bar.set_postfix({stage.key_metric: f"{float(metrics[stage.key_metric]):.4g}"}, refresh=False)
-            if done % scfg.checkpoint_every == 0 or finish:
-                ck.save(state, step=done)
-            if bar is not None:
-                bar.update(1)
-            if stopped:
-                break
-        if bar is not None:
-            bar.close()
-        if not last:  # no update ran: the stage had finished (its budget reached, or stopped early)
-            done_before = rd.read_summary().get(stage_name)
-            if done_before is not None and done_before.get("params_sha256") == params_sha256(jax.device_get(state.params)):
-                return done_before  # its summary stays as the run that trained it wrote it
-            last = {r_k: v for r_k, v in (rd.read_metrics(stage_name) or [{}])[-1].items()
-                    if r_k not in ("step", "stage", "frames_per_s", "updates_per_s")}  # as a run that ends here
-        final = {k: v for k, v in last.items() if np.ndim(v) == 0}
-        extra = {"curriculum_level": final["curriculum_level"]} if "curriculum_level" in final else {}
-        final_step = scfg.steps
-        if validating:
-            v = jax.device_get(state.extra["val"])
-            final_step = int(jax.device_get(state.step))
-            extra.update(val_best=float(v["best"]), val_best_step=int(v["best_step"]), stopped_early=bool(v["stopped"]))
-        entry = rd.write_summary(stage_name, final_step, final, jax.device_get(state.params),
-                                 wall_time_s=time.monotonic() - t_start, seed=seed, devices=dp.size,
-                                 init_from=init_from, data=os.path.abspath(ds.path), variant=config.agent.variant,
-                                 **extra)
-    finally:
+            for d in (batches, val_batches):
+                if d is not None:
+                    d.cache = build_cache(stage, ctx, frozen, d, progress=not quiet, directory=cache_dir)
+    except BaseException:
         ck.close()
-    return entry
+        raise
+    return BuiltStage(stage=stage, ctx=ctx, config=config, seed=int(seed), state=state, step0=step0, frozen=frozen,
+                      update=update, batches=batches, val_batches=val_batches, run=rd, checkpoints=ck, dp=dp,
+                      dataset=ds, init_from=init_from)
+
+
+def guard(terms: dict, metrics: dict, step: int) -> None:
+    """NonFiniteLossError naming `step` and the term when a loss term (every entry of `terms`) is
+    NaN or inf; then the same for the gradient norm: a finite loss with a non-finite gradient has
+    just made the parameters NaN, and they must not be checkpointed as the last good state."""
+    check_finite(terms, step)
+    check_finite({"grad_norm": metrics["grad_norm"]}, step)
+
+
+def train_stage(built: BuiltStage, quiet: bool = False) -> dict:
+    """Run `built`'s updates from `step0` to its budget (or its early stop): guard every loss term,
+    log, validate, checkpoint; then write and return the stage's summary entry."""
+    b, stage, scfg, rd = built, built.stage, built.ctx.config, built.run
+    state = b.state
+    stopped = b.validating and bool(jax.device_get(state.extra.val.stopped))
+    bar = _progress(scfg.steps, b.step0, stage.name, quiet)
+    frames_per_update = stage.frames(b.ctx)
+    last = {}
+    t_log, n_log = time.monotonic(), 0
+    t_start = time.monotonic()
+    for step in range(b.step0, scfg.steps if not stopped else b.step0):
+        state, terms, metrics = b.update(state, b.frozen, b.dp.shard(b.batches.batch_at(step)))
+        terms, metrics = jax.device_get((terms, metrics))
+        guard(terms, metrics, step + 1)
+        metrics = {**terms, **metrics}
+        n_log += 1
+        done = step + 1
+        if b.validating and (done % scfg.val_every == 0 or done == scfg.steps):
+            state, val = _validation_check(stage, b.ctx, scfg, state, b.frozen, b.val_batches, done)
+            metrics = {**metrics, **val}
+            stopped = bool(val["val_stopped"])
+        last = metrics
+        finish = done == scfg.steps or stopped
+        if b.validating and finish:  # the stage's result: its best parameters on val
+            state = state.replace(params=state.extra.val.params)
+        if done % scfg.log_every == 0 or finish:
+            dt = time.monotonic() - t_log
+            rec = dict(metrics)
+            rec["frames_per_s"] = frames_per_update * n_log / max(dt, 1e-9)
+            rec["updates_per_s"] = n_log / max(dt, 1e-9)
+            rd.log(done, rec, stage.name)
+            t_log, n_log = time.monotonic(), 0
+            if bar is not None:
+                bar.set_postfix({stage.key_metric: f"{float(metrics[stage.key_metric]):.4g}"}, refresh=False)
+        if done % scfg.checkpoint_every == 0 or finish:
+            b.checkpoints.save(state, step=done)
+        if bar is not None:
+            bar.update(1)
+        if stopped:
+            break
+    if bar is not None:
+        bar.close()
+    b.state = state
+    if not last:  # no update ran: the stage had finished (its budget reached, or stopped early)
+        done_before = rd.read_summary().get(stage.name)
+        if done_before is not None and done_before.get("params_sha256") == params_sha256(jax.device_get(state.params)):
+            return done_before  # its summary stays as the run that trained it wrote it
+        last = {k: v for k, v in (rd.read_metrics(stage.name) or [{}])[-1].items()
+                if k not in ("step", "stage", "frames_per_s", "updates_per_s")}  # as a run that ends here
+    final = {k: v for k, v in last.items() if np.ndim(v) == 0}
+    extra = {k: final[k] for k in stage.summary if k in final}
+    final_step = scfg.steps
+    if b.validating:
+        v = jax.device_get(state.extra.val)
+        final_step = int(jax.device_get(state.step))
+        extra.update(val_best=float(v.best), val_best_step=int(v.best_step), stopped_early=bool(v.stopped))
+    return rd.write_summary(stage.name, final_step, final, jax.device_get(state.params),
+                            wall_time_s=time.monotonic() - t_start, seed=b.seed, devices=b.dp.size,
+                            init_from=b.init_from, data=os.path.abspath(b.dataset.path), variant=b.config.agent.variant,
+                            **extra)
+
+
+def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfig, seed: int = 0,
+              steps: Optional[int] = None, quiet: bool = False, init_from: Optional[str] = None,
+              devices=None, cache_dir: Optional[str] = None) -> dict:
+    """Train one stage to `steps` updates (default: the stage config's), resuming the run's
+    checkpoint of that stage when there is one: `build_stage`, then `train_stage`. Returns the
+    stage's summary entry. `cache_dir`: keep the stage's frozen-input cache in files there
+    (mindjax.train.cache), not only in memory."""
+    with build_stage(stage_name, data, run, config, seed=seed, steps=steps, init_from=init_from, devices=devices,
+                     cache_dir=cache_dir, quiet=quiet) as built:
+        return train_stage(built, quiet=quiet)
 
 
 def _validation_check(stage: Stage, ctx: StageContext, scfg, state: TrainState, frozen, val_batches, done: int):
     """Score the current parameters on val; keep them as the best when they beat it, count a stale
     check otherwise, and stop once `patience` checks in a row have not improved."""
-    rec = state.extra["val"]
+    rec = state.extra.val
     score = validation_score(stage, ctx, state.params, frozen, state.extra, val_batches)
-    better = score > float(rec["best"])
-    stale = 0 if better else int(rec["stale"]) + 1
+    better = score > float(rec.best)
+    stale = 0 if better else int(rec.stale) + 1
     stop = scfg.patience > 0 and stale >= scfg.patience
-    new = {"best": jnp.float32(score if better else rec["best"]), "best_step": jnp.int32(done if better else rec["best_step"]),
-           "stale": jnp.int32(stale), "stopped": jnp.bool_(stop),
-           "params": jax.tree.map(jnp.copy, state.params) if better else rec["params"]}
+    new = Validation(best=jnp.float32(score if better else rec.best), best_step=jnp.int32(done if better else rec.best_step),
+                     stale=jnp.int32(stale), stopped=jnp.bool_(stop),
+                     params=jax.tree.map(jnp.copy, state.params) if better else rec.params)
     # on the devices and in the layout of the record it replaces: the next update must not recompile
     new = jax.tree.map(lambda x, old: jax.device_put(jnp.asarray(x, old.dtype), old.sharding), new, rec)
-    state = state.replace(extra={**state.extra, "val": new})
-    return state, {f"val_{stage.validate}": score, "val_best": float(new["best"]), "val_stopped": float(stop)}
+    state = state.replace(extra=state.extra._replace(val=new))
+    return state, {f"val_{stage.validate}": score, "val_best": float(new.best), "val_stopped": float(stop)}
 
 
-__all__ = ["run_stage", "STAGE_DEFS", "StageData", "StageOrderError", "CheckpointConfigError", "load_stage_params",
-           "frozen_params", "dataset_fingerprint"]
+__all__ = ["run_stage", "build_stage", "train_stage", "BuiltStage", "STAGE_DEFS", "StageData", "StageOrderError",
+           "CheckpointConfigError", "load_stage_params", "frozen_params", "dataset_fingerprint"]

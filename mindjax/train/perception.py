@@ -3,26 +3,43 @@ random poses of the expert paths."""
 
 from __future__ import annotations
 
+import dataclasses
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
 from mindjax.models import semantic_labels
-from mindjax.train.stage import Stage, n_actions, render_poses
+from mindjax.train.stage import Stage, StageConfig, n_actions, render_poses
 
 
-def prepare(ctx, params, batch, key, extra):
-    b = batch["batch"]
-    t = jax.random.randint(key, n_actions(b).shape, 0, n_actions(b) + 1)  # a pose index in 0..n
-    pose = jnp.take_along_axis(b.poses, t[:, None, None], axis=1)  # (B, 1, 3)
-    frame = render_poses(b.scene, pose, ctx.camera)
-    labels = jax.vmap(semantic_labels)(frame.segmentation, batch["box_class"])
-    return {"rgb": frame.rgb[:, 0], "depth": frame.depth[:, 0], "labels": labels[:, 0]}
+@dataclasses.dataclass(frozen=True)
+class PerceptionStageConfig(StageConfig):
+    steps: int = 1500
+    batch_size: int = 32
+    lr: float = 1e-3
 
 
-def loss(ctx, params, data, extra, key):
-    total, parts = ctx.agent.perception.loss(params["perception"], data["rgb"], data["depth"], data["labels"])
-    return total, parts
+class Data(NamedTuple):
+    rgb: jax.Array  # (B, H, W, 3) one frame per question
+    depth: jax.Array  # (B, H, W)
+    labels: jax.Array  # (B, H, W) semantic classes
 
 
-STAGE = Stage(name="perception", trains=("perception",), needs=(), prepare=prepare, loss=loss, key_metric="loss",
-              frames=lambda ctx: ctx.config.batch_size, needs_box_classes=True)
+def prepare(ctx, params, extra, batch, key):
+    q = batch.questions
+    t = jax.random.randint(key, n_actions(q).shape, 0, n_actions(q) + 1)  # a pose index in 0..n
+    pose = jnp.take_along_axis(q.poses, t[:, None, None], axis=1)  # (B, 1, 3)
+    frame = render_poses(q.scene, pose, ctx.camera)
+    labels = jax.vmap(semantic_labels)(frame.segmentation, batch.box_class)
+    return Data(rgb=frame.rgb[:, 0], depth=frame.depth[:, 0], labels=labels[:, 0])
+
+
+def loss(ctx, params, extra, data, key):
+    total, terms = ctx.agent.perception.loss(params["perception"], data.rgb, data.depth, data.labels)
+    return total, terms, {}
+
+
+STAGE = Stage(name="perception", config=PerceptionStageConfig, trains=("perception",), needs=(), prepare=prepare,
+              loss=loss, Data=Data, key_metric="loss", frames=lambda ctx: ctx.config.batch_size,
+              needs_box_classes=True)

@@ -11,10 +11,43 @@ early stopping on val): the stage's result is its best checkpoint on val, not it
 
 from __future__ import annotations
 
+import dataclasses
+from typing import NamedTuple
+
+import jax
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.train.cache import last_poses
-from mindjax.train.stage import Stage, cross_entropy, masked_mean, n_actions, render_poses
+from mindjax.train.stage import (
+    Stage, StageConfig, Validation, cross_entropy, masked_mean, n_actions, render_poses,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class QAStageConfig(StageConfig):
+    steps: int = 6000  # on frozen features computed once (mindjax.train.cache): about 2 minutes on 2 cores
+    batch_size: int = 32
+    lr: float = 1e-3
+    val_every: int = 100  # updates between accuracy checks on the val split (0: no validation)
+    patience: int = 15  # stop after this many checks without a better val accuracy (0: never stop early)
+
+    def __post_init__(self):
+        super().__post_init__()
+        checks.non_negative_int(self, "val_every", "patience")
+
+
+class Data(NamedTuple):
+    feats: jax.Array  # (B, N, F) perception features of the expert's last N frames, oldest first
+    mask: jax.Array  # (B, N) the frame exists (the path is long enough)
+    tokens: jax.Array  # (B, Lq)
+    token_mask: jax.Array  # (B, Lq)
+    answer: jax.Array  # (B,)
+    valid: jax.Array  # (B,) not padding
+
+
+class Extra(NamedTuple):
+    val: Validation | None  # the early-stopping record (the loop keeps it); None: val_every 0
 
 
 def cache_poses(ctx, n):
@@ -25,29 +58,31 @@ def frozen_frames(ctx, params, rgb):
     return {"feats": ctx.agent.features(params, rgb)}
 
 
-def prepare(ctx, params, batch, key, extra):
-    """The perception features of the expert's last frames, {"feats" (B, N, F), "mask" (B, N)}."""
-    b = batch["batch"]
+def prepare(ctx, params, extra, batch, key):
+    q = batch.questions
     N = ctx.agent.config.qa.num_frames
-    idx = n_actions(b)[:, None] - N + jnp.arange(N)[None]  # (B, N) pose indices, oldest first
-    if "cache" in batch:
-        feats = batch["cache"]["feats"]
+    idx = n_actions(q)[:, None] - N + jnp.arange(N)[None]  # (B, N) pose indices, oldest first
+    if batch.cache is not None:
+        feats = batch.cache["feats"]
     else:
-        poses = jnp.take_along_axis(b.poses, jnp.clip(idx, 0)[..., None], axis=1)
-        feats = frozen_frames(ctx, params, render_poses(b.scene, poses, ctx.camera).rgb)["feats"]
-    return {"feats": feats, "mask": idx >= 0, "tokens": b.tokens, "token_mask": b.token_mask, "answer": b.answer,
-            "valid": b.valid}
+        poses = jnp.take_along_axis(q.poses, jnp.clip(idx, 0)[..., None], axis=1)
+        feats = frozen_frames(ctx, params, render_poses(q.scene, poses, ctx.camera).rgb)["feats"]
+    return Data(feats=feats, mask=idx >= 0, tokens=q.tokens, token_mask=q.token_mask, answer=q.answer, valid=q.valid)
 
 
-def loss(ctx, params, data, extra, key):
+def loss(ctx, params, extra, data, key):
     """Cross-entropy with dropout when `key` is given; deterministic (validation) when it is None."""
-    logits = ctx.agent.qa.answer(params["qa"], data["feats"], data["mask"], data["tokens"], data["token_mask"],
-                                 dropout_key=key)
-    ce = masked_mean(cross_entropy(logits, data["answer"]), data["valid"])
-    acc = masked_mean((jnp.argmax(logits, -1) == data["answer"]).astype(jnp.float32), data["valid"])
-    return ce, {"ce": ce, "accuracy": acc}
+    logits = ctx.agent.qa.answer(params["qa"], data.feats, data.mask, data.tokens, data.token_mask, dropout_key=key)
+    ce = masked_mean(cross_entropy(logits, data.answer), data.valid)
+    acc = masked_mean((jnp.argmax(logits, -1) == data.answer).astype(jnp.float32), data.valid)
+    return ce, {"ce": ce}, {"accuracy": acc}
 
 
-STAGE = Stage(name="qa", trains=("qa",), needs=("perception",), prepare=prepare, loss=loss, key_metric="accuracy",
+def init_extra(ctx, params):
+    return Extra(val=Validation.start(params) if ctx.config.val_every > 0 else None)
+
+
+STAGE = Stage(name="qa", config=QAStageConfig, trains=("qa",), needs=("perception",), prepare=prepare, loss=loss,
+              Data=Data, Extra=Extra, init_extra=init_extra, key_metric="accuracy",
               frames=lambda ctx: ctx.config.batch_size * ctx.agent.config.qa.num_frames, validate="accuracy",
               cache_poses=cache_poses, frozen_frames=frozen_frames)

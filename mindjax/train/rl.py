@@ -8,35 +8,72 @@ stage's parameters."""
 
 from __future__ import annotations
 
+import dataclasses
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
+from mindjax import checks
 from mindjax.data.expert import SPAWN_LEVELS
 from mindjax.sim.env import EnvConfig, EQAEnv
-from mindjax.train.episodes import episode_summary, run_episodes, sample_levels, spawn_episodes
+from mindjax.train.episodes import Trajectory, episode_summary, run_episodes, sample_levels, spawn_episodes
+from mindjax.train.rewards import RewardConfig
+from mindjax.train.stage import StageConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class RLStageConfig(StageConfig):
+    """Shared by a2c and reinforce: full episodes of up to `max_actions` actions per update."""
+
+    lr: float = 1e-4  # the paper's (A3C fine-tuning)
+    max_actions: int = 50  # N of the rollout; an episode still running then is truncated
+    spawn_levels: tuple[str, ...] = ("T-10", "T-30", "T-50")  # episodes start from these spawns
+    gamma: float = 0.99
+    entropy_coef: float = 0.001
+    rewards: RewardConfig = RewardConfig()
+
+    def __post_init__(self):
+        super().__post_init__()
+        checks.positive_int(self, "max_actions")
+        checks.number(self, "entropy_coef", allow_zero=True)
+        if not 0 <= self.gamma <= 1:
+            checks.bad(self, "gamma", "must lie in [0, 1]")
+        if (not isinstance(self.spawn_levels, tuple) or not self.spawn_levels
+                or any(s not in SPAWN_LEVELS for s in self.spawn_levels)):
+            checks.bad(self, "spawn_levels", f"must be a non-empty tuple of {list(SPAWN_LEVELS)}")
+        if not isinstance(self.rewards, RewardConfig):
+            checks.bad(self, "rewards", "must be a RewardConfig")
+
+
+class Data(NamedTuple):
+    traj: Trajectory  # (T, B, ...) the episodes rolled out
+    valid: jax.Array  # (B,) not padding
+    tokens: jax.Array  # (B, Lq)
+    token_mask: jax.Array  # (B, Lq)
 
 
 def env_for(ctx) -> EQAEnv:
     return EQAEnv(EnvConfig(camera=ctx.camera, max_actions=ctx.config.max_actions))
 
 
-def prepare(ctx, params, batch, key, extra):
+def prepare(ctx, params, extra, batch, key):
     """Roll out the batch's episodes (no gradient) from spawns drawn among `spawn_levels`."""
-    b = batch["batch"]
+    b = batch.questions
     k_level, k_run = jax.random.split(key)
     levels = sample_levels(k_level, b, tuple(SPAWN_LEVELS.index(s) for s in ctx.config.spawn_levels))
     eps = spawn_episodes(b, levels)
     traj = run_episodes(ctx.agent, env_for(ctx), params, k_run, eps, rewards=ctx.config.rewards)
-    return {"traj": traj, "valid": eps.valid, "tokens": b.tokens, "token_mask": b.token_mask}
+    return Data(traj=traj, valid=eps.valid, tokens=b.tokens, token_mask=b.token_mask)
 
 
 def log_probs(ctx, params, data):
     """(log pi(a_t) summed over the planner and controller decisions taken, entropy, values,
     step mask) along the rollout, with gradients."""
-    agent, traj = ctx.agent, data["traj"]
-    q = agent.encode_question(params, data["tokens"], data["token_mask"])
+    agent, traj = ctx.agent, data.traj
+    q = agent.encode_question(params, data.tokens, data.token_mask)
     rep = agent.replay(params["navigator"], q, traj.features, traj.minds, traj.actions, traj.planned)
-    mask = traj.active & data["valid"][None]
+    mask = traj.active & data.valid[None]
     logp = rep.planner_log_prob + rep.controller_log_prob  # each 0 where its decision was not taken
     plp = jax.nn.log_softmax(rep.planner_logits, -1)
     clp = jax.nn.log_softmax(rep.controller_logits, -1)
@@ -46,4 +83,4 @@ def log_probs(ctx, params, data):
 
 
 def summary(data):
-    return episode_summary(data["traj"], data["valid"])
+    return episode_summary(data.traj, data.valid)

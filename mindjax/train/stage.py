@@ -1,33 +1,70 @@
-"""What every training stage is made of, and the one jitted update they all share.
+"""What a training stage is, and the one jitted update every stage shares.
 
-A stage says which models it trains and which frozen ones it reads, and gives two functions:
+A stage is one module `mindjax/train/<name>.py` that ends with `STAGE = Stage(...)`, declaring:
 
-    prepare(ctx, params, batch, key, extra) -> data       no gradient: render frames, encode with
-                                                          frozen models, or roll out episodes
-    loss(ctx, params, data, extra, key) -> (loss, metrics)  differentiated w.r.t. the trained models
+    config      its config class (a StageConfig subclass: steps, batch_size, lr, ... and its own fields)
+    trains      the models whose parameters it updates; needs: the frozen models it reads
+                (`needed(variant)`: those the variant has, `AgentConfig.models`)
+    Data        a NamedTuple: what `prepare` hands `loss`
+    Extra       a NamedTuple: the state it carries between updates (checkpointed with the params)
+    prepare(ctx, params, extra, batch, key) -> Data          no gradient: render frames, read the
+                                                             cache, encode with frozen models, roll out
+    loss(ctx, params, extra, data, key) -> (total, terms, metrics)
+                differentiated w.r.t. the trained models; `terms` are the named parts of `total`
+                (every one is checked finite at every update), `metrics` what is only logged
 
-plus `init_extra` / `after_update` for state carried between updates (the BC curriculum, the
-REINFORCE baseline). None of them may read the stage config's loop fields (steps, cadences, split,
-questions: mindjax.train.loop.LOOP_FIELDS): runs differing only there share one update. `loss` is called with key=None for validation (no dropout). `make_update` turns a stage into `update(state, frozen, batch) ->
-(state, metrics)`, jitted by the caller: prepare, value_and_grad(loss), clip, Adam, after_update.
-The update's randomness is `fold_in(state.key, state.step)`, so an update depends only on the
-state and the batch: a resumed run replays the same updates bit for bit.
+plus `init_extra(ctx, params) -> Extra` and `after_update(ctx, extra, metrics, step) -> (extra,
+more metrics)`. `batch` is a StageBatch: the loader's Batch of questions (houses, expert paths),
+the cached rows of the stage's frozen inputs when it has them, the houses' box classes when it
+asks for them. None of the functions may read the loop's fields of the config (steps, cadences,
+split, questions: mindjax.train.loop.LOOP_FIELDS): runs differing only there share one update.
+`loss` is called with key=None for validation (no dropout). The registry
+(mindjax.train.registry) collects the stages; everything else (the stage list, TrainConfig, the
+CLI's choices, which stage produces which model) is derived from these declarations.
+
+`make_update` turns a stage into `update(state, frozen, batch) -> (state, terms, metrics)`,
+jitted by the caller: prepare, value_and_grad(loss), clip, Adam, after_update; `terms` holds the
+loss terms and their sum "loss". The update's randomness is `fold_in(state.key, state.step)`, so
+an update depends only on the state and the batch: a resumed run replays the same updates bit
+for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Optional
+from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import optax
 
+from mindjax import checks
 from mindjax.data.loader import Batch
 from mindjax.sim.camera import CameraConfig, render
-from mindjax.train.agent import Agent
+from mindjax.train.agent import VARIANT_MODELS, Agent
 from mindjax.train.checkpoint import TrainState
-from mindjax.train.config import StageConfig
+
+
+@dataclasses.dataclass(frozen=True)
+class StageConfig:
+    """The fields every stage's config has (each stage's config class adds its own)."""
+
+    steps: int = 200
+    batch_size: int = 16
+    lr: float = 1e-4
+    grad_clip: float = 10.0  # global-norm clipping of the gradient
+    log_every: int = 10
+    checkpoint_every: int = 50
+    split: str = "train"  # the questions trained on (the few-shot experiment trains on "val")
+    questions: int = 0  # train on the first N questions of a fixed (seed-free) shuffle of the split; 0: all
+    cache: bool = True  # stages with frozen inputs compute them once (mindjax.train.cache); False: every update
+
+    def __post_init__(self):
+        checks.positive_int(self, "steps", "batch_size", "log_every", "checkpoint_every")
+        checks.number(self, "lr", "grad_clip")
+        checks.one_of(self, "split", ("train", "val", "test"))
+        checks.non_negative_int(self, "questions")
+        checks.boolean(self, "cache")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,34 +77,85 @@ class StageContext:
     path_length: int = 200  # the dataset's longest expert path (DataConfig.max_actions)
 
 
+class StageBatch(NamedTuple):
+    """One update's input: the questions and, where the stage asks for them, its cached frozen
+    inputs (mindjax.train.cache: {leaf: (B, K, ...)}) and each house's box classes (perception)."""
+
+    questions: Batch
+    cache: Optional[dict] = None
+    box_class: Optional[jax.Array] = None
+
+
+class NoExtra(NamedTuple):
+    """The state of a stage that carries none between updates."""
+
+
+class Validation(NamedTuple):
+    """The early-stopping record of a stage that validates (`Stage.validate`): the best val score
+    so far, the update that reached it, the checks since, whether it stopped, and its parameters."""
+
+    best: jax.Array
+    best_step: jax.Array
+    stale: jax.Array
+    stopped: jax.Array
+    params: Any
+
+    @classmethod
+    def start(cls, params) -> "Validation":
+        return cls(best=jnp.float32(-1.0), best_step=jnp.int32(0), stale=jnp.int32(0), stopped=jnp.bool_(False),
+                   params=jax.tree.map(jnp.copy, params))
+
+
+def _no_extra(ctx, params):
+    return NoExtra()
+
+
+def _no_after_update(ctx, extra, metrics, step):
+    return extra, {}
+
+
 @dataclasses.dataclass(frozen=True)
 class Stage:
     name: str
+    config: type  # its StageConfig subclass
     trains: tuple[str, ...]  # models whose parameters this stage updates
     needs: tuple[str, ...]  # frozen models it reads (from earlier stages)
-    prepare: Callable
-    loss: Callable
+    prepare: Callable  # (ctx, params, extra, batch: StageBatch, key) -> Data
+    loss: Callable  # (ctx, params, extra, data: Data, key) -> (total, terms, metrics)
+    Data: type  # a NamedTuple: prepare's output
     key_metric: str  # shown on the progress bar
     frames: Callable[[StageContext], int]  # frames rendered (or env steps taken) per update
+    Extra: type = NoExtra  # a NamedTuple: the state carried between updates
     init_from: Optional[str] = None  # the stage whose final parameters initialise `trains`
-    init_extra: Callable[[StageContext], dict] = lambda ctx: {}
-    after_update: Callable = lambda ctx, extra, metrics, step: (extra, {})
+    init_extra: Callable = _no_extra  # (ctx, params) -> Extra
+    after_update: Callable = _no_after_update  # (ctx, extra, metrics, step) -> (Extra, more metrics)
     needs_box_classes: bool = False  # the batch carries each house's box classes (perception)
     # a metric of `loss` (called with key=None: deterministic) to maximise on the val split; the
-    # loop then keeps the best parameters and stops early (StageConfig.val_every / patience)
+    # loop then keeps the best parameters and stops early (StageConfig.val_every / patience).
+    # Its Extra has a field `val`, a Validation record
     validate: Optional[str] = None
     # what prepare reads through frozen models at fixed expert poses, computed once per split before
-    # training and handed to prepare as batch["cache"] (mindjax.train.cache): the pose indices of each
+    # training and handed to prepare as batch.cache (mindjax.train.cache): the pose indices of each
     # question, (ctx, n_actions (Q,)) -> (Q, K) (-1: none), and the per-frame outputs, (ctx, params, rgb)
     cache_poses: Optional[Callable] = None
     frozen_frames: Optional[Callable] = None
+    summary: tuple[str, ...] = ()  # final metrics also written at the top of the stage's summary entry
+
+    def __post_init__(self):
+        if not (isinstance(self.config, type) and issubclass(self.config, StageConfig)):
+            raise TypeError(f"Stage {self.name!r}: config must be a StageConfig subclass (got {self.config!r})")
+        for what in ("Data", "Extra"):
+            t = getattr(self, what)
+            if not (isinstance(t, type) and issubclass(t, tuple) and hasattr(t, "_fields")):
+                raise TypeError(f"Stage {self.name!r}: {what} must be a NamedTuple class (got {t!r})")
+        if self.validate is not None and "val" not in self.Extra._fields:
+            raise TypeError(f"Stage {self.name!r} validates: its Extra needs a field `val` (a Validation)")
+        if (self.cache_poses is None) != (self.frozen_frames is None):
+            raise TypeError(f"Stage {self.name!r}: cache_poses and frozen_frames go together")
 
     def needed(self, variant: str) -> tuple[str, ...]:
         """Frozen models this stage reads for an agent variant (pacman and blindfold have no MIND)."""
-        skip = () if variant == "mind" else ("vae", "imagery")
-        if variant == "blindfold":
-            skip += ("perception",)
-        return tuple(n for n in self.needs if n not in skip)
+        return tuple(n for n in self.needs if n in VARIANT_MODELS[variant])
 
 
 def make_optimizer(cfg: StageConfig) -> optax.GradientTransformation:
@@ -77,22 +165,24 @@ def make_optimizer(cfg: StageConfig) -> optax.GradientTransformation:
 def make_update(stage: Stage, ctx: StageContext):
     optimizer = make_optimizer(ctx.config)
 
-    def update(state: TrainState, frozen: dict, batch: Any):
+    def update(state: TrainState, frozen: dict, batch: StageBatch):
         key = jax.random.fold_in(state.key, state.step)
         k_prep, k_loss = jax.random.split(key)
         everything = {**frozen, **jax.lax.stop_gradient(state.params)}
-        data = stage.prepare(ctx, everything, batch, k_prep, state.extra)
+        data = stage.prepare(ctx, everything, state.extra, batch, k_prep)
 
         def loss_fn(trained):
-            return stage.loss(ctx, {**frozen, **trained}, data, state.extra, k_loss)
+            total, terms, metrics = stage.loss(ctx, {**frozen, **trained}, state.extra, data, k_loss)
+            return total, (terms, metrics)
 
-        (loss, metrics), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        (total, (terms, metrics)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         step = state.step + 1
-        extra, more = stage.after_update(ctx, state.extra, metrics, step)
-        metrics = {**metrics, **more, "loss": loss, "grad_norm": optax.global_norm(grads)}
-        return state.replace(params=params, opt_state=opt_state, step=step, extra=extra), metrics
+        extra, more = stage.after_update(ctx, state.extra, {**terms, **metrics}, step)
+        terms = {**terms, "loss": total}
+        metrics = {**metrics, **more, "grad_norm": optax.global_norm(grads)}
+        return state.replace(params=params, opt_state=opt_state, step=step, extra=extra), terms, metrics
 
     return update, optimizer
 
@@ -104,14 +194,14 @@ def render_poses(scene, poses, camera: CameraConfig):
     return jax.vmap(lambda s, p: jax.vmap(lambda q: render(s, q, camera))(p))(scene, poses)
 
 
-def frames_at(ctx, stage: "Stage", params, batch: dict, start, length: int):
+def frames_at(ctx, stage: "Stage", params, batch: StageBatch, start, length: int):
     """The stage's frozen per-frame outputs at the expert poses start .. start + length - 1 of each
     question (B, length, ...): read from the batch's cached rows of the whole path when it has them
     (`cache_poses` = every pose of the path), else rendered and encoded now."""
-    if "cache" in batch:
-        return jax.tree.map(lambda x: gather_steps(x, start, length), batch["cache"])
-    b = batch["batch"]
-    return stage.frozen_frames(ctx, params, render_poses(b.scene, gather_steps(b.poses, start, length), ctx.camera).rgb)
+    if batch.cache is not None:
+        return jax.tree.map(lambda x: gather_steps(x, start, length), batch.cache)
+    q = batch.questions
+    return stage.frozen_frames(ctx, params, render_poses(q.scene, gather_steps(q.poses, start, length), ctx.camera).rgb)
 
 
 def gather_steps(x, start, length: int):

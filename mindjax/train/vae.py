@@ -4,22 +4,49 @@ per latent dimension it leaves free)."""
 
 from __future__ import annotations
 
+import dataclasses
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
-from mindjax.train.stage import Stage, n_actions, render_poses
+from mindjax import checks
+from mindjax.train.stage import Stage, StageConfig, n_actions, render_poses
 
 
-def prepare(ctx, params, batch, key, extra):
-    batch = batch["batch"]
-    t = jax.random.randint(key, n_actions(batch).shape, 0, n_actions(batch) + 1)
-    pose = jnp.take_along_axis(batch.poses, t[:, None, None], axis=1)
-    return {"rgb": render_poses(batch.scene, pose, ctx.camera).rgb[:, 0]}
+@dataclasses.dataclass(frozen=True)
+class VAEStageConfig(StageConfig):
+    batch_size: int = 32
+    lr: float = 1e-4  # the paper's
+    beta: float = 1.0  # weight of the KL term (beta-VAE)
+    # nats per latent dimension the KL term does not charge (VAE.loss; Kingma et al. 2016). Measured
+    # on the tiny preset's val frames after 1500 updates of 16 at lr 1e-3 (size small, 32-d codes):
+    # reconstruction MSE / mean-frame MSE 0.47 at 0 (the plain beta-VAE), 0.40 at 1, 0.37 at 2,
+    # 0.34 at 4; at 2 the imagery trained on its codes beats copying the present by more (test
+    # split: decoded MSE 0.78x the copy's, NLL 0.85 vs 1.20, against 0.88x and 0.94 vs 1.28 at 0)
+    free_bits: float = 2.0
+
+    def __post_init__(self):
+        super().__post_init__()
+        checks.number(self, "beta", "free_bits", allow_zero=True)
 
 
-def loss(ctx, params, data, extra, key):
-    return ctx.agent.vae.loss(params["vae"], key, data["rgb"], beta=ctx.config.beta, free_bits=ctx.config.free_bits)
+class Data(NamedTuple):
+    rgb: jax.Array  # (B, H, W, 3) one frame per question
 
 
-STAGE = Stage(name="vae", trains=("vae",), needs=(), prepare=prepare, loss=loss, key_metric="recon",
-              frames=lambda ctx: ctx.config.batch_size)
+def prepare(ctx, params, extra, batch, key):
+    q = batch.questions
+    t = jax.random.randint(key, n_actions(q).shape, 0, n_actions(q) + 1)
+    pose = jnp.take_along_axis(q.poses, t[:, None, None], axis=1)
+    return Data(rgb=render_poses(q.scene, pose, ctx.camera).rgb[:, 0])
+
+
+def loss(ctx, params, extra, data, key):
+    total, terms = ctx.agent.vae.loss(params["vae"], key, data.rgb, beta=ctx.config.beta,
+                                      free_bits=ctx.config.free_bits)
+    return total, terms, {}
+
+
+STAGE = Stage(name="vae", config=VAEStageConfig, trains=("vae",), needs=(), prepare=prepare, loss=loss, Data=Data,
+              key_metric="recon", frames=lambda ctx: ctx.config.batch_size)
