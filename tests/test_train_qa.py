@@ -38,7 +38,11 @@ def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path, sta
         run = tmp_path / str(cache)
         loop.build_cache = counting
         try:
-            run_stage(stage, tiny, str(run), cfg, steps=4, quiet=True, init_from=mind_run)
+            entry = run_stage(stage, tiny, str(run), cfg, steps=4, quiet=True, init_from=mind_run)
+            if cache:  # the same command again: the stage has finished, so no update runs and no cache is built
+                n_built = len(built)
+                assert run_stage(stage, tiny, str(run), cfg, steps=4, quiet=True, init_from=mind_run) == entry
+                assert len(built) == n_built
         finally:
             loop.build_cache = real_build
         params[cache] = load_stage_params([str(run)], stage, cfg, loop.camera_for(cfg.agent), st.trains)

@@ -350,7 +350,9 @@ def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainCon
                             questions=scfg.questions)
         val_batches = (StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val")
                        if _validates(stage, scfg) else None)
-        if stage.frozen_frames is not None and scfg.cache and stage.needed(config.agent.variant):
+        # a finished stage (its budget reached, or stopped early on val) runs no update: no cache to build
+        finished = step0 >= scfg.steps or (val_batches is not None and bool(jax.device_get(state.extra.val.stopped)))
+        if stage.frozen_frames is not None and scfg.cache and stage.needed(config.agent.variant) and not finished:
             for d in (batches, val_batches):
                 if d is not None:
                     d.cache = build_cache(stage, ctx, frozen, d, progress=not quiet, directory=cache_dir)
