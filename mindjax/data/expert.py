@@ -2,8 +2,7 @@
 
     demo = Demonstrator(EnvConfig(...), max_actions=...)
     frac = demo.visibility(scene, poses, obj_a, obj_b)        # (C, 2) pixel fractions
-    path = demo.demonstrate(scene, starts, targets)           # expert actions and poses
-    ok   = demo.replay(scene, starts, actions, ...)           # replay in the env
+    path = demo.demonstrate(scene, starts, targets)           # expert actions, physics poses, spawns
 
 Viewpoints: free grid cells 0.4-2.5 m from the referent's footprint, headed
 at it (yaw rounded to the 9-degree turn grid). Each candidate is rendered with
@@ -13,9 +12,10 @@ object is read from `SceneArrays.box_object`.
 Expert (`mindjax.sim.expert.plan_path`): per target, a breadth-first search over the env's
 action lattice from the real start pose finds a minimum-action path to the viewpoint's position
 (within 0.1 m) and heading (its 9-degree bin), ending with stop. The plan's actions are then
-carried out by the env's physics (`EQAEnv.transition`) inside `lax.scan`, which records the
-poses; `replay` carries them out again from the start for the dataset's check. A path not
-found within `max_actions` is marked not stopped (and dropped by the dataset).
+carried out by the env's physics (`EQAEnv.transition`, from the start pose) inside `lax.scan`,
+which records the poses: the last is where the actions take the agent, what the dataset checks
+(near the target, the target in view). A path not found within `max_actions` is marked not
+stopped (and dropped by the dataset).
 """
 
 from __future__ import annotations
@@ -75,19 +75,6 @@ class Demonstrator:
         self._demonstrate = jax.jit(lambda scene, starts, targets: jax.vmap(
             demonstrate, in_axes=(None, None, 0, 0))(scene, clearance_field(scene), starts, targets))
 
-        def replay(scene, start, target, actions):
-            ep = make_episode(scene, start, target[:2])
-            st = env.reset(jax.random.key(0), scene, ep)
-
-            def body(st, a):
-                nxt = env.transition(st, jnp.maximum(a, 0))
-                return jax.tree_util.tree_map(lambda o, nw: jnp.where(a < 0, o, nw), st, nxt), None
-
-            final, _ = jax.lax.scan(body, st, actions)
-            return final.pose
-
-        self._replay = jax.jit(jax.vmap(replay, in_axes=(None, 0, 0, 0)))
-
     # -- batching helpers: pad every call to a fixed batch so each function compiles once --------
 
     @staticmethod
@@ -127,14 +114,3 @@ class Demonstrator:
                 "overflow")
         back = np.argsort(order)
         return {k: np.concatenate([p[n] for p in parts])[back] for n, k in enumerate(keys)}
-
-    def replay(self, scene, starts, targets, actions) -> np.ndarray:
-        """Final pose (N, 3) after replaying each padded action sequence (-1 = no action) from its start."""
-        starts, targets, actions = (np.asarray(starts, np.float32), np.asarray(targets, np.float32),
-                                    np.asarray(actions, np.int32))
-        B = self.episode_batch
-        out = np.zeros((len(starts), 3), np.float32)
-        for i, j in self._chunks(len(starts), B):
-            r = self._replay(scene, self._pad(starts[i:j], B), self._pad(targets[i:j], B), self._pad(actions[i:j], B))
-            out[i:j] = np.asarray(r)[: j - i]
-        return out

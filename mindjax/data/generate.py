@@ -146,7 +146,9 @@ def process_house(cfg: DataConfig, seed: int, index: int) -> dict:
                        for _ in kept]).astype(np.float32)
     targets = np.stack([view[q.targets][0] for q in kept])
     path = demo.demonstrate(scene, starts, targets)
-    final = demo.replay(scene, starts, targets, path["actions"])
+    # where the physics took the agent: the demonstration carried the actions out from the start
+    # (replaying them again gave bitwise the same poses, at the cost of a second rollout)
+    final = path["poses"][:, -1]
     a = np.asarray([q.targets[0] for q in kept])
     b = np.asarray([q.targets[1] if len(q.targets) > 1 else -1 for q in kept])
     fvis = demo.visibility(scene, final, a, b)
