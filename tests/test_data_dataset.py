@@ -130,21 +130,21 @@ def demo_cam(ds):
 
 
 def test_resume_is_byte_identical(tmp_path):
-    cfg = preset("tiny", n_houses=4)
+    cfg = preset("tiny", n_houses=3)
     full, part = str(tmp_path / "full"), str(tmp_path / "part")
     generate(full, cfg, seed=3, workers=1, progress=False)
     assert generate(part, cfg, seed=3, workers=2, progress=False, stop_after=2) == {}  # "killed" half-way
     assert not os.path.exists(os.path.join(part, "manifest.json"))
-    assert 1 <= len([f for f in os.listdir(os.path.join(part, ".partial")) if f.endswith(".pkl")]) < 4
+    done = sorted(f for f in os.listdir(os.path.join(part, ".partial")) if f.endswith(".pkl"))
+    assert 1 <= len(done) < 3
+    # resuming with another seed is refused, not mixed in, and the houses already done stay
+    with pytest.raises(FileExistsError, match="different config or seed"):
+        generate(part, cfg, seed=4, workers=1, progress=False)
+    assert sorted(f for f in os.listdir(os.path.join(part, ".partial")) if f.endswith(".pkl")) == done
     generate(part, cfg, seed=3, workers=1, progress=False)
     a, b = _files(full), _files(part)
     assert a.keys() == b.keys() and all(a[k] == b[k] for k in a)
     assert not os.path.exists(os.path.join(part, ".partial"))
-    # resuming with another seed is refused, not mixed in
-    mixed = str(tmp_path / "mixed")
-    generate(mixed, cfg, seed=3, workers=1, progress=False, stop_after=1)
-    with pytest.raises(FileExistsError, match="different config or seed"):
-        generate(mixed, cfg, seed=4, workers=1, progress=False)
 
 
 def test_never_overwrites(tiny, tmp_path):
