@@ -77,18 +77,24 @@ def test_expert_replay_success_and_targets(ds):
         assert ((acts[:, :][acts >= 0] >= 0) & (acts[acts >= 0] <= 3)).all()
 
 
-def test_spawns_are_poses_before_the_end(ds):
+def test_spawns_are_poses_T_actions_before_the_arrival(ds):
+    """Spawn T is the expert pose T actions before the path reaches the target's position (its last
+    forward), so the final turns on the spot do not count and a T-10 spawn is not on the target."""
     q = ds["train"].questions
-    n = q["n_actions"]
+    n, acts = q["n_actions"], q["actions"].astype(int)
+    arrival = np.array([1 + np.flatnonzero(a[:k] == 0).max() if (a[:k] == 0).any() else 0
+                        for a, k in zip(acts, n)])
+    assert all(set(a[r:k - 1]) <= {1, 2} for a, r, k in zip(acts, arrival, n)), "only turns after arrival"
     for k, T in enumerate((10, 30, 50)):
         valid = q["spawn_valid"][:, k]
-        assert np.array_equal(valid, n - 1 - T >= 0)
+        assert np.array_equal(valid, arrival - T >= 0)
         i = np.flatnonzero(valid)
-        assert np.allclose(q["spawn_pose"][i, k], q["expert_poses"][i, n[i] - 1 - T])
+        assert np.allclose(q["spawn_pose"][i, k], q["expert_poses"][i, arrival[i] - T])
         assert np.isfinite(q["spawn_d0"][i, k]).all() and (q["spawn_d0"][i, k] >= 0).all()
     t50, t10 = q["spawn_valid"][:, 2], q["spawn_valid"][:, 0]
     assert (q["spawn_d0"][t50, 2] >= q["spawn_d0"][t50, 0] - 1e-3).mean() > 0.9
     assert t10.mean() > 0.9 and t50.mean() < t10.mean()
+    assert (q["spawn_d0"][t10, 0] <= 0.3).mean() < 0.15, "T-10 spawns mostly away from the target"
 
 
 def test_replay_in_the_env_independently(ds):
@@ -197,25 +203,27 @@ def test_unknown_version_and_missing_manifest(tiny, tmp_path, capsys):
         load_dataset(bad)
 
 
-def test_version_1_datasets_are_refused_with_a_regenerate_message(tiny, tmp_path, capsys):
-    """A dataset of format version 1 (the old greedy expert's paths) is refused by name and version
-    with the command that regenerates it; `mindjax train` on it exits non-zero and writes nothing."""
-    old = str(tmp_path / "v1")
+@pytest.mark.parametrize("version,why", [(1, "old greedy expert"), (2, "count the final turns on the spot")])
+def test_old_format_versions_are_refused_with_a_regenerate_message(tiny, tmp_path, capsys, version, why):
+    """A dataset of format version 1 (the old greedy expert's paths) or 2 (spawns counted from the
+    stop) is refused by name and version with the reason and the command that regenerates it;
+    `mindjax train` on it exits non-zero and writes nothing."""
+    old = str(tmp_path / f"v{version}")
     shutil.copytree(tiny, old)
     m = json.load(open(os.path.join(old, "manifest.json")))
-    m["format_version"] = 1
+    m["format_version"] = version
     json.dump(m, open(os.path.join(old, "manifest.json"), "w"))
-    with pytest.raises(DatasetError, match=r"manifest.json: dataset format version 1 is no longer read.*"
-                                           r"Regenerate it: mindjax data generate --preset tiny --out"):
+    with pytest.raises(DatasetError, match=rf"manifest.json: dataset format version {version} is no longer "
+                                           rf"read.*{why}.*Regenerate it: mindjax data generate --preset tiny --out"):
         load_dataset(old)
     capsys.readouterr()
     run = tmp_path / "run"
     assert main(["train", "qa", "--data", old, "--run", str(run), "--steps", "1", "--quiet"]) != 0
     err = capsys.readouterr().err
-    assert "format version 1" in err and "mindjax data generate" in err
+    assert f"format version {version}" in err and "mindjax data generate" in err
     assert not run.exists(), "nothing written"
     assert main(["data", "stats", old]) != 0
-    assert "format version 1" in capsys.readouterr().err
+    assert f"format version {version}" in capsys.readouterr().err
 
 
 def test_stats_json(tiny, capsys):

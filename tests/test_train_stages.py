@@ -197,13 +197,15 @@ def test_expert_rollout_rewards(ds):
     cfg = th.run_config("pacman")
     agent = Agent(cfg.agent)
     params = agent.init(jax.random.key(3))
-    T = 16
+    T = 40  # T-10 is 10 actions from the target's position, then the turns on the spot and the stop
     env = EQAEnv(EnvConfig(camera=camera_for(cfg.agent), max_actions=T))
     batch = StageData(ds, 4, seed=0).batch_at(0).questions
     eps = spawn_episodes(batch, jnp.zeros(4, jnp.int32))  # T-10
-    # 0.25: the products are exact in float32; N_max 8 lies inside the expert's episode lengths here
-    # (1 to 9 actions), so both sides of max(N_max - n, 0) are taken
-    rewards = RewardConfig(lambda_f=0.25, n_max=8)
+    # 0.25: the products are exact in float32; N_max lies inside the expert's episode lengths here,
+    # so both sides of max(N_max - n, 0) are taken
+    lengths = np.sort(np.asarray((eps.expert_actions >= 0).sum(1)))
+    assert lengths[0] < lengths[-1] and lengths[0] >= 11, lengths
+    rewards = RewardConfig(lambda_f=0.25, n_max=int(lengths[0]) + 1)
     roll = jax.jit(functools.partial(run_episodes, agent, env, rewards=rewards, driver="expert"))
     key = jax.random.key(4)
     first = roll(params, key, eps)
@@ -219,6 +221,7 @@ def test_expert_rollout_rewards(ds):
     np.testing.assert_array_equal(traj.correct, [True, False, True, False])
 
     n = np.asarray(traj.n_actions)
+    np.testing.assert_array_equal(n, (np.asarray(eps.expert_actions) >= 0).sum(1))  # the stored path from the spawn
     done = np.asarray(traj.done)
     assert (done.sum(0) == 1).all(), "every episode ends exactly once"
     assert traj.stopped.all() and (n < T).all(), "the expert stops from T-10 within the budget"

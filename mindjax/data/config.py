@@ -7,7 +7,7 @@ import dataclasses
 from mindjax import checks
 from mindjax.scenes.config import HouseConfig
 
-FORMAT_VERSION = 2  # 2: minimum-action expert paths (1, the greedy expert's, is refused)
+FORMAT_VERSION = 3  # 3: spawns counted from the arrival at the target's position (2: from the stop; 1: greedy expert)
 SPLITS = ("train", "val", "test")
 
 

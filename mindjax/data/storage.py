@@ -1,4 +1,4 @@
-"""The on-disk dataset format (version 2).
+"""The on-disk dataset format (version 3).
 
     DIR/manifest.json          format_version, generator config, seed, counts, sha256 + size of every file
     DIR/vocab.json             question and answer vocabularies
@@ -9,9 +9,11 @@
     DIR/<split>/q_*.npy        its questions (Q, ...): tokens, answers, targets, expert actions and poses, spawns
     DIR/<split>/questions.json question texts and answers, readable
 
-Version 2 holds the minimum-action expert's paths (mindjax.sim.expert); a version-1 dataset
-(the old greedy expert's zig-zag paths that turned to the viewpoint's heading in place) is
-refused with the command that regenerates it. Frames are not stored; re-render them from
+Version 3 holds the minimum-action expert's paths (mindjax.sim.expert) and spawns T actions
+before each path reaches the target's position (`mindjax.data.expert.spawn_index`). A version-2
+dataset (spawns counted from the stop, the final turns on the spot included) and a version-1
+dataset (the old greedy expert's zig-zag paths) are refused with the command that regenerates
+them. Frames are not stored; re-render them from
 poses with `mindjax.sim.camera.render`.
 Every file is written with plain `np.save` / sorted JSON, so a generation
 writes the same bytes every time. `load_dataset` checks the manifest and every
@@ -35,10 +37,13 @@ from mindjax.data.questions import QUESTION_TYPES
 from mindjax.data.vocab import ANSWER_VOCAB, MAX_QUESTION_TOKENS, QUESTION_VOCAB
 
 MANIFEST = "manifest.json"
-KNOWN_VERSIONS = (2,)
+KNOWN_VERSIONS = (3,)
 # versions this mindjax once wrote but no longer reads, and why
 RETIRED_VERSIONS = {1: "its expert paths come from the old greedy expert (zig-zag walks that turn to the "
-                       "viewpoint's heading in place at the end); version 2 holds minimum-action paths"}
+                       "viewpoint's heading in place at the end); version 2 holds minimum-action paths",
+                    2: "its T-10/30/50 spawns count the final turns on the spot from the stop, so half of its "
+                       "T-10 spawns stand on the target already; version 3 counts them from the arrival at "
+                       "the target's position"}
 SCENE_FIELDS = ("box_center", "box_half", "box_rgba", "box_is_wall", "box_object", "box_mask", "room_rect",
                 "room_type", "room_mask", "bounds", "wall_height", "free", "grid_origin", "cell_size", "n_boxes")
 QUESTION_FIELDS = ("house", "type", "tokens", "answer", "referent", "subject", "room", "target_pose",

@@ -19,8 +19,10 @@ final approach and the stop at every level. With `spawn` "uniform" (the default)
 uniformly from 1 .. level for each path, so short and long spawns are both trained from a fresh
 state, as evaluation spawns them (T-10, T-30, T-50 with no history); with "level" d = level
 (EmbodiedQA's "last k actions"). d is capped by the path's length and by `window` (the static
-segment length, 50 by default: the farthest evaluation spawn), so levels past `window` train as
-`window` does. EmbodiedQA instead teacher-forces the whole history of the path before the
+segment length, 50 by default), so levels past `window` train as `window` does. Evaluation counts
+its spawns from the path's arrival at the target's position, so a T-10 spawn lies 10 actions plus
+the final turns on the spot before the end (17 on average on the small preset) and a T-50 spawn
+about 57: the farthest segments start some 7 actions closer than T-50. EmbodiedQA instead teacher-forces the whole history of the path before the
 segment, and warms its planner up along the expert path at evaluation; here evaluation spawns
 the agent fresh, and BC trains what evaluation asks. `stop_recall` logs how often the navigator
 itself would stop where the expert stops.

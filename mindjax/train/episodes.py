@@ -28,7 +28,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from mindjax.data.expert import SPAWN_T
+from mindjax.data.expert import spawn_index
 from mindjax.data.loader import Batch
 from mindjax.actions import STOP
 from mindjax.sim.env import EQAEnv, make_episode
@@ -59,11 +59,11 @@ def spawn_episodes(batch: Batch, level, room=None) -> Episodes:
     """Episodes from a loader Batch, starting at spawn `level` (B,) int (0 T-10, 1 T-30, 2 T-50).
     An item whose spawn at that level is missing (its path is too short) is not valid."""
     level = jnp.asarray(level, jnp.int32)
-    # spawn T is the pose T actions before the path's stop: the expert's actions from there on
+    # the expert's actions from the spawn's pose index on
     n = jnp.sum(batch.action_mask, axis=1)
     L = batch.actions.shape[1]
-    t = jnp.asarray(SPAWN_T, jnp.int32)[level]
-    at = n[:, None] - 1 - t[:, None] + jnp.arange(L)[None]
+    first = jnp.take_along_axis(spawn_index(batch.actions, n), level[:, None], axis=1)
+    at = first + jnp.arange(L)[None]
     tail = jnp.take_along_axis(batch.actions, jnp.clip(at, 0, L - 1), axis=1)
     expert = jnp.where((at >= 0) & (at < n[:, None]), tail, -1).astype(jnp.int32)
     start = jnp.take_along_axis(batch.spawn_pose, level[:, None, None], axis=1)[:, 0]
