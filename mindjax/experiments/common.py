@@ -58,8 +58,8 @@ BUDGETS = {
                      # two updates read far fewer frames than the split's paths hold: render them instead
                      "bc.cache": False, "imagery.cache": False},
                     eval_max_actions=10, eval_limit=4, eval_batch=4, fewshot_sizes=(8, 16)),
-    # the default: table1 took 66 minutes on a 2-core CPU with 40-action RL episodes and 600 vae
-    # updates (the dataset aside). The vae trains 5,000 updates (about 7 minutes here): after 600 its
+    # the default: table1 took 37 minutes on a 2-core CPU (2026-12-18, the dataset aside; 66 with
+    # 40-action RL episodes and 600 vae updates). The vae trains 5,000 updates (3 to 7 minutes): after 600 its
     # reconstructions were the mean colours (0.46x the mean frame's error), after 5,000 they show the
     # walls', floor's and objects' colours (0.22x; docs/images/vae_reconstructions_cpu.png).
     # RL spawns at every evaluation level (T-10, T-30, T-50: the config's default), in episodes of 60
