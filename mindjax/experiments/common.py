@@ -67,13 +67,13 @@ BUDGETS = {
     # early and lost d_T at T-50 against their bc start (Table 1, 3 seeds). a2c's value loss weighs
     # 0.05, not 0.5: Adam makes the value head's own step blind to that weight, so what it sets is
     # how hard the critic's regression pulls on the planner it shares with the policy; at 0.5 a2c
-    # fell behind bc at T-30 (3.26 / 3.38 against 3.19 / 3.21 m, PACMAN / MIND), at 0.05 seed 0 beat
-    # bc at every level (PACMAN 1.43 / 2.87 / 6.33 against 2.11 / 3.06 / 6.86)
+    # fell behind bc at T-30 (3.26 / 3.38 against 3.19 / 3.21 m, PACMAN / MIND); at 0.05 it beats bc
+    # at T-30 (2.94 / 2.96) and PACMAN at T-50 (6.21 against 6.52; MIND 6.42 against 6.39), 3 seeds
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
                   {"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150},
                   {"vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.master_accuracy": 0.8, "bc.level_patience": 3,
-                   "a2c.max_actions": 60, "reinforce.max_actions": 60, "a2c.batch_size": 16, "a2c.value_coef": 0.05,
-                   "reinforce.batch_size": 16},
+                   "a2c.max_actions": 60, "reinforce.max_actions": 60, "a2c.batch_size": 16,
+                   "reinforce.batch_size": 16, "a2c.value_coef": 0.05},
                   eval_max_actions=100, eval_limit=100, eval_batch=16, fewshot_sizes=(50, 100, 200, 400)),
     # the paper's scale: its preset, its model sizes, long schedules (accelerators)
     "full": Budget("full", "paper", "paper", (0, 1, 2),
