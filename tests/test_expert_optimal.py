@@ -1,4 +1,4 @@
-"""The minimum-action expert (`mindjax.sim.expert.plan_path`) is minimal: on hand-made corridors its
+"""The minimum-action expert (`mindjax.sim.expert.plan_paths`, batched) is minimal: on hand-made corridors its
 paths are the known optimum, and in a generated house its path lengths equal an independent
 plain-Python breadth-first search over the same lattice; its plans replay exactly in the physics."""
 
@@ -13,15 +13,16 @@ from mindjax.scenes import DEFAULT_MAX_BOXES, generate_house
 from mindjax.scenes.config import AGENT_RADIUS, CLEARANCE
 from mindjax.sim import CameraConfig, EnvConfig, EQAEnv
 from mindjax.sim.env import make_episode
-from mindjax.sim.expert import END_ZONE, GOAL_RADIUS, clearance_field, plan_path
+from mindjax.sim.expert import END_ZONE, GOAL_RADIUS, clearance_field, plan_paths
 from mindjax.sim.physics import PhysicsConfig
 
 PHYS = PhysicsConfig()
 L = 200  # the dataset presets' budget
 TURN = np.deg2rad(PHYS.turn_deg)
 
-_plans = jax.jit(jax.vmap(lambda scene, clear, s, t: plan_path(scene, clear, s, t, PHYS, L),
-                          in_axes=(None, None, 0, 0)))
+# the batched search the dataset generator runs (mindjax.data.expert); plan_path is the same search
+# for one pair (tests/test_expert_demo.py)
+_plans = jax.jit(lambda scene, clear, s, t: plan_paths(scene, clear, s, t, PHYS, L))
 
 
 def _plan(scene, starts, targets):

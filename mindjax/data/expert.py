@@ -9,7 +9,7 @@ at it (yaw rounded to the 9-degree turn grid). Each candidate is rendered with
 the env's camera; the fraction of pixels whose segmentation box belongs to an
 object is read from `SceneArrays.box_object`.
 
-Expert (`mindjax.sim.expert.plan_path`): per target, a breadth-first search over the env's
+Expert (`mindjax.sim.expert.plan_paths`, a batch at a time): per target, a breadth-first search over the env's
 action lattice from the real start pose finds a minimum-action path to the viewpoint's position
 (within 0.1 m) and heading (its 9-degree bin), ending with stop. The plan's actions are then
 carried out by the env's physics (`EQAEnv.transition`, from the start pose) inside `lax.scan`,
@@ -28,7 +28,7 @@ from mindjax.actions import FORWARD
 from mindjax.scenes.navigation import geodesic_distance
 from mindjax.sim.camera import render
 from mindjax.sim.env import EQAEnv, EnvConfig, make_episode
-from mindjax.sim.expert import clearance_field, plan_path
+from mindjax.sim.expert import clearance_field, plan_paths
 
 SPAWN_T = (10, 30, 50)
 SPAWN_LEVELS = tuple(f"T-{t}" for t in SPAWN_T)  # names of the spawn levels, in order
@@ -72,8 +72,7 @@ class Demonstrator:
 
         self._fractions = jax.jit(jax.vmap(fractions, in_axes=(None, 0, 0, 0)))
 
-        def demonstrate(scene, clear, start, target):
-            plan = plan_path(scene, clear, start, target, physics, L)
+        def replay(scene, actions, n, start, target):
             ep = make_episode(scene, start, target[:2])
             st = env.reset(jax.random.key(0), scene, ep)
 
@@ -81,17 +80,22 @@ class Demonstrator:
                 nxt = env.transition(st, jnp.maximum(a, 0))
                 return jax.tree_util.tree_map(lambda o, nw: jnp.where(a < 0, o, nw), st, nxt), st.pose
 
-            final, poses = jax.lax.scan(body, st, plan.actions)
-            n = plan.n_actions
+            final, poses = jax.lax.scan(body, st, actions)
             poses = jnp.concatenate([poses, final.pose[None]])
-            idx = spawn_index(plan.actions, n)
+            idx = spawn_index(actions, n)
             spawn = poses[jnp.clip(idx, 0)]
             d0 = jax.vmap(lambda p: geodesic_distance(final.target, p[:2]))(spawn)
             d_start = geodesic_distance(final.target, start[:2])
-            return plan.actions, poses, n, plan.found, spawn, idx >= 0, d0, d_start, plan.overflow
+            return poses, spawn, idx >= 0, d0, d_start
 
-        self._demonstrate = jax.jit(lambda scene, starts, targets: jax.vmap(
-            demonstrate, in_axes=(None, None, 0, 0))(scene, clearance_field(scene), starts, targets))
+        def demonstrate(scene, starts, targets):
+            # the batch's searches in one loop (plan_paths: no per-layer copy of their tables)
+            plan = plan_paths(scene, clearance_field(scene), starts, targets, physics, L)
+            poses, spawn, valid, d0, d_start = jax.vmap(replay, in_axes=(None, 0, 0, 0, 0))(
+                scene, plan.actions, plan.n_actions, starts, targets)
+            return plan.actions, poses, plan.n_actions, plan.found, spawn, valid, d0, d_start, plan.overflow
+
+        self._demonstrate = jax.jit(demonstrate)
 
     # -- batching helpers: pad every call to a fixed batch so each function compiles once --------
 

@@ -3,6 +3,7 @@
     clear = clearance_field(scene)                                    # once per house
     plan = plan_path(scene, clear, start_pose, target_pose, physics, max_actions)
     plan.actions                                                      # (max_actions,) moves, stop, then -1
+    plans = plan_paths(scene, clear, starts, targets, physics, max_actions)  # a batch of pairs (B, 3)
 
 The lattice is the env's: a node is an exact pose (x, y, yaw) reached from the
 start by forward 0.25 m / turn +-9 degree actions. `plan_path` runs a forward
@@ -97,6 +98,26 @@ def plan_path(scene: SceneArrays, clear, start_pose, target_pose, physics: Physi
     clear: `clearance_field(scene)`; clearance: metres a forward keeps from the boxes (default the
     agent's collision radius, agent_radius + contact_skin); max_actions: the budget, stop included.
     """
+    init, layer, finish = _search(scene, clear, physics, max_actions, clearance, goal_radius, any_heading, frontier)
+    return finish(jax.lax.while_loop(lambda c: ~c["done"], layer, init(start_pose, target_pose)))
+
+
+def plan_paths(scene: SceneArrays, clear, start_poses, target_poses, physics: PhysicsConfig = PhysicsConfig(),
+               max_actions: int = 200, clearance: float | None = None, goal_radius: float = GOAL_RADIUS,
+               any_heading: bool = False, frontier: int = FRONTIER) -> Plan:
+    """`plan_path` for a batch of (start, target) pairs (B, 3) in one house: the same plans, with a
+    leading batch axis. Under `jax.vmap`, `plan_path`'s loop has a batched condition, so every layer
+    of every search would also select its whole visited table (B x nodes) between the old and the new
+    carry; here the searches advance together in one loop that runs until the last is done, and a
+    finished search's layers change nothing (its scatters are masked), so no table is copied."""
+    init, layer, finish = _search(scene, clear, physics, max_actions, clearance, goal_radius, any_heading, frontier)
+    c = jax.vmap(init)(jnp.asarray(start_poses, jnp.float32), jnp.asarray(target_poses, jnp.float32))
+    return jax.vmap(finish)(jax.lax.while_loop(lambda c: ~jnp.all(c["done"]), jax.vmap(layer), c))
+
+
+def _search(scene, clear, physics, max_actions, clearance, goal_radius, any_heading, frontier):
+    """The breadth-first search of one (start, target) pair in parts: `init(start, target)` -> carry,
+    `layer(carry)` -> the carry one action deeper (unchanged once done), `finish(carry)` -> Plan."""
     L, F = int(max_actions), int(frontier)
     if L < 1 or F < 1:
         raise ValueError(f"plan_path: max_actions ({max_actions}) and frontier ({frontier}) must be positive")
@@ -111,21 +132,19 @@ def plan_path(scene: SceneArrays, clear, start_pose, target_pose, physics: Physi
     N = G0 * G1 * K
     origin, cell = jnp.asarray(scene.grid_origin, jnp.float32), jnp.asarray(scene.cell_size, jnp.float32)
     step, turn = jnp.float32(physics.forward_m), jnp.float32(np.deg2rad(physics.turn_deg))
-    start = jnp.asarray(start_pose, jnp.float32)
-    target = jnp.asarray(target_pose, jnp.float32)
-    k_target = jnp.mod(jnp.round(target[2] / turn).astype(jnp.int32), K)
 
     def node_of(xy, k):
         ij = jnp.clip(cell_of(xy, origin, cell), 0, jnp.array([G0 - 1, G1 - 1]))
         return (ij[..., 0] * G1 + ij[..., 1]) * K + k
 
-    def at_goal(xy, k):
+    def at_goal(xy, k, target):
         near = jnp.linalg.norm(xy - target[:2], axis=-1) <= goal_radius
+        k_target = jnp.mod(jnp.round(target[2] / turn).astype(jnp.int32), K)
         return near if any_heading else near & (k == k_target)
 
     loose = jnp.float32(physics.agent_radius)
 
-    def need_at(xy):
+    def need_at(xy, start, target):
         """The clearance a forward must keep at xy: `need`, but only the body's radius (the grid's own
         margin) within END_ZONE of the start or the target, so that tight starts and viewpoints are
         left and reached (there the collision skin may touch, moving the agent by a few cm)."""
@@ -133,38 +152,43 @@ def plan_path(scene: SceneArrays, clear, start_pose, target_pose, physics: Physi
                (jnp.linalg.norm(xy - target[:2], axis=-1) <= END_ZONE)
         return jnp.where(ends, loose, need)
 
-    k0 = jnp.mod(jnp.round(start[2] / turn).astype(jnp.int32), K)
-    n0 = node_of(start[:2], k0)
-    # table[node]: -1 unseen; else the code of the move that first reached the bin, parent node * 4 + action
-    # (the start: N * 4); while a layer is resolved, the bidding candidates' values d * C + (C - 1 - index)
-    table = jnp.full((N,), -1, jnp.int32).at[n0].set(N * 4)
-    fr = dict(xy=jnp.zeros((F, 2), jnp.float32).at[0].set(start[:2]),
-              yaw=jnp.zeros((F,), jnp.float32).at[0].set(start[2]),
-              k=jnp.zeros((F,), jnp.int32).at[0].set(k0), node=jnp.zeros((F,), jnp.int32).at[0].set(n0),
-              valid=jnp.zeros((F,), bool).at[0].set(True),
-              # switches between forward and turning so far (capped), and whether the last move was a forward
-              switches=jnp.zeros((F,), jnp.int32), fwd=jnp.zeros((F,), bool))
     C = 3 * F
     S = 128  # switch counts are compared up to this
     act = jnp.repeat(jnp.array([FORWARD, TURN_LEFT, TURN_RIGHT], jnp.int32), F)
-    found0 = at_goal(start[:2], k0)
-    init = (jnp.int32(0), fr, table, found0, n0, found0, jnp.int32(1), start)
 
-    def body(c):
-        d, fr, table, _, _, _, peak, _ = c
-        d = d + 1
+    def init(start, target):
+        start, target = jnp.asarray(start, jnp.float32), jnp.asarray(target, jnp.float32)
+        k0 = jnp.mod(jnp.round(start[2] / turn).astype(jnp.int32), K)
+        n0 = node_of(start[:2], k0)
+        # table[node]: -1 unseen; else the code of the move that first reached the bin, parent node * 4 + action
+        # (the start: N * 4); while a layer is resolved, the bidding candidates' values d * C + (C - 1 - index)
+        table = jnp.full((N,), -1, jnp.int32).at[n0].set(N * 4)
+        fr = dict(xy=jnp.zeros((F, 2), jnp.float32).at[0].set(start[:2]),
+                  yaw=jnp.zeros((F,), jnp.float32).at[0].set(start[2]),
+                  k=jnp.zeros((F,), jnp.int32).at[0].set(k0), node=jnp.zeros((F,), jnp.int32).at[0].set(n0),
+                  valid=jnp.zeros((F,), bool).at[0].set(True),
+                  # switches between forward and turning so far (capped), and whether the last move was a forward
+                  switches=jnp.zeros((F,), jnp.int32), fwd=jnp.zeros((F,), bool))
+        found0 = at_goal(start[:2], k0, target)
+        return dict(d=jnp.int32(0), fr=fr, table=table, found=found0, goal_node=n0, done=found0, peak=jnp.int32(1),
+                    end=start, start=start, target=target)
+
+    def layer(c):
+        fr, table, start, target = c["fr"], c["table"], c["start"], c["target"]
+        live = ~c["done"]  # a finished search (in a batch that goes on) writes nothing and keeps its carry
+        d = c["d"] + 1
         head = jnp.stack([jnp.cos(fr["yaw"]), jnp.sin(fr["yaw"])], -1)
         ahead, mid = fr["xy"] + step * head, fr["xy"] + 0.5 * step * head
         fwd_ok = (fr["valid"] & _free_at(free, origin, cell, ahead) & _free_at(free, origin, cell, mid)
-                  & (_clearance_at(clear, origin, cell, ahead) >= need_at(ahead))
-                  & (_clearance_at(clear, origin, cell, mid) >= need_at(mid)))
+                  & (_clearance_at(clear, origin, cell, ahead) >= need_at(ahead, start, target))
+                  & (_clearance_at(clear, origin, cell, mid) >= need_at(mid, start, target)))
         xy = jnp.concatenate([ahead, fr["xy"], fr["xy"]])
         yaw = jnp.concatenate([fr["yaw"], fr["yaw"] + turn, fr["yaw"] - turn])
         kl, kr = jnp.mod(fr["k"] + 1, K), jnp.mod(fr["k"] - 1, K)
         k = jnp.concatenate([fr["k"], kl, kr])
         base = fr["node"] - fr["k"]
         node = jnp.concatenate([node_of(ahead, fr["k"]), base + kl, base + kr])
-        ok = jnp.concatenate([fwd_ok, fr["valid"], fr["valid"]]) & (table[node] < 0)
+        ok = live & jnp.concatenate([fwd_ok, fr["valid"], fr["valid"]]) & (table[node] < 0)
         is_fwd = act == FORWARD
         first = d == 1
         switches = jnp.tile(fr["switches"], 3) + (~first & (jnp.tile(fr["fwd"], 3) != is_fwd))
@@ -174,29 +198,32 @@ def plan_path(scene: SceneArrays, clear, start_pose, target_pose, physics: Physi
         table = table.at[jnp.where(ok, node, N)].max(value, mode="drop")
         win = ok & (table[node] == value)
         table = table.at[jnp.where(win, node, N)].set(jnp.tile(fr["node"], 3) * 4 + act, mode="drop")
-        goal = win & at_goal(xy, k)
+        goal = win & at_goal(xy, k, target)
         g = jnp.argmax(goal)
         count = jnp.sum(win)
         (idx,) = jnp.nonzero(win, size=F, fill_value=0)
         nfr = dict(xy=xy[idx], yaw=yaw[idx], k=k[idx], node=node[idx], valid=jnp.arange(F) < count,
                    switches=switches[idx], fwd=is_fwd[idx])
         found = jnp.any(goal)
-        done = found | (count == 0) | (d >= L - 1)
-        end = jnp.concatenate([xy[g], yaw[g][None]])
-        return d, nfr, table, found, node[g], done, jnp.maximum(peak, count), end
+        new = dict(d=d, fr=nfr, found=found, goal_node=node[g], done=found | (count == 0) | (d >= L - 1),
+                   peak=jnp.maximum(c["peak"], count), end=jnp.concatenate([xy[g], yaw[g][None]]))
+        keep = jax.tree.map(lambda n, o: jnp.where(live, n, o), new, {f: c[f] for f in new})
+        return dict(c, table=table, **keep)
 
-    d, _, table, found, goal_node, _, peak, end = jax.lax.while_loop(lambda c: ~c[5], body, init)
+    def finish(c):
+        d, table, found = c["d"], c["table"], c["found"]
 
-    def back(i, c):
-        node, acts = c
-        code = table[node]
-        live = i < d
-        acts = acts.at[jnp.where(live, d - 1 - i, L)].set(code % 4, mode="drop")
-        return jnp.where(live, code // 4, node), acts
+        def back(i, bc):
+            node, acts = bc
+            code = table[node]
+            on = i < d
+            acts = acts.at[jnp.where(on, d - 1 - i, L)].set(code % 4, mode="drop")
+            return jnp.where(on, code // 4, node), acts
 
-    _, acts = jax.lax.fori_loop(0, L, back, (goal_node, jnp.full((L,), -1, jnp.int32)))
-    acts = acts.at[d].set(STOP, mode="drop")
-    acts = jnp.where(found, acts, -1)
-    overflow = peak > F
-    return Plan(actions=acts, n_actions=jnp.where(found, d + 1, 0).astype(jnp.int32), found=found,
-                overflow=overflow, frontier_peak=peak, end_pose=jnp.where(found, end, start))
+        _, acts = jax.lax.fori_loop(0, L, back, (c["goal_node"], jnp.full((L,), -1, jnp.int32)))
+        acts = acts.at[d].set(STOP, mode="drop")
+        acts = jnp.where(found, acts, -1)
+        return Plan(actions=acts, n_actions=jnp.where(found, d + 1, 0).astype(jnp.int32), found=found,
+                    overflow=c["peak"] > F, frontier_peak=c["peak"], end_pose=jnp.where(found, c["end"], c["start"]))
+
+    return init, layer, finish
