@@ -36,20 +36,28 @@ from mindjax.eval.metrics import METRIC_NAMES, accuracy_by_type, aggregate, epis
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train.agent import Agent
-from mindjax.train.episodes import run_episodes, spawn_episodes
+from mindjax.train.episodes import DRIVERS, SCRIPTED, run_episodes, spawn_episodes
 from mindjax.train.rewards import RewardConfig
 
 EVAL_MAX_ACTIONS = 100  # EmbodiedQA's evaluation budget
 
 
-@functools.partial(jax.jit, static_argnames=("agent", "env", "driver", "record"))
 def evaluate_batch(agent: Agent, env: EQAEnv, params, key, batch, room, level, driver: str = "agent",
                    record: bool = False):
     """Metrics (`mindjax.eval.metrics.METRIC_NAMES`, each (B,)) of one batch of episodes from
-    spawn `level` (B,), plus `valid` and, with `record`, the trajectory."""
+    spawn `level` (B,), plus `valid` and, with `record`, the trajectory. The scripted drivers
+    (expert, random, forward) share one compiled program: the driver is one of its inputs."""
+    if driver not in DRIVERS:
+        raise ValueError(f"driver must be one of {list(DRIVERS)} (got {driver!r})")
+    which = None if driver == "agent" else jnp.int32(SCRIPTED.index(driver))
+    return _evaluate_batch(agent, env, params, key, batch, room, level, which, record)
+
+
+@functools.partial(jax.jit, static_argnames=("agent", "env", "record"))
+def _evaluate_batch(agent, env, params, key, batch, room, level, which, record):
     eps = spawn_episodes(batch, level, room)
     traj = run_episodes(agent, env, params, key, eps, rewards=RewardConfig(use_planned=False), greedy=True,
-                        driver=driver, record_frames=record)
+                        driver="agent" if which is None else which, record_frames=record)
     xy = jnp.swapaxes(traj.poses[..., :2], 0, 1)  # (B, T + 1, 2)
     inside = jax.vmap(in_room)(eps.scene.room_rect, eps.room, xy)
     m = episode_metrics(jnp.swapaxes(traj.dist, 0, 1), traj.n_actions, traj.stopped, inside, traj.final_logits,

@@ -37,6 +37,7 @@ from mindjax.train.rewards import RewardConfig, final_reward, planned_reward, pr
 from mindjax.train.stage import masked_mean
 
 DRIVERS = ("agent", "expert", "random", "forward")
+SCRIPTED = DRIVERS[1:]  # the navigators that take the agent's place (run_episodes' `driver` may index them)
 
 
 @flax.struct.dataclass
@@ -111,14 +112,20 @@ class Trajectory:
 
 
 def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episodes,
-                 rewards: RewardConfig = RewardConfig(), greedy: bool = False, driver: str = "agent",
+                 rewards: RewardConfig = RewardConfig(), greedy: bool = False, driver="agent",
                  record_frames: bool = False, p_stop: float = 0.05) -> Trajectory:
-    """Roll out B episodes for env.config.max_actions steps (see the module docstring)."""
-    if driver not in DRIVERS:
-        raise ValueError(f"run_episodes: driver must be one of {list(DRIVERS)} (got {driver!r})")
+    """Roll out B episodes for env.config.max_actions steps (see the module docstring). `driver`:
+    one of DRIVERS, or an int array, the index of a scripted driver in SCRIPTED: then it may be
+    traced, and one compiled program serves every scripted driver."""
+    if isinstance(driver, str):
+        if driver not in DRIVERS:
+            raise ValueError(f"run_episodes: driver must be one of {list(DRIVERS)} (got {driver!r})")
+        scripted = None if driver == "agent" else SCRIPTED.index(driver)
+    else:
+        scripted = driver
     T = env.config.max_actions
     B = episodes.start_pose.shape[0]
-    planned_on = rewards.use_planned and agent.config.uses_mind and driver == "agent"
+    planned_on = rewards.use_planned and agent.config.uses_mind and scripted is None
 
     k_reset, k_run = jax.random.split(key)
     ep = jax.vmap(make_episode)(episodes.scene, episodes.start_pose, episodes.target_xy)
@@ -129,18 +136,8 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
         st, ac = carry
         k_act, k_drv = jax.random.split(k)
         active = ~st.done
-        scripted = None
-        if driver == "expert":  # the dataset's expert path from the spawn (stop once it has ended)
-            t = st.info["steps"]
-            La = episodes.expert_actions.shape[1]
-            a = jnp.take_along_axis(episodes.expert_actions, jnp.clip(t, 0, La - 1)[:, None], axis=1)[:, 0]
-            scripted = jnp.where((t < La) & (a >= 0), a, STOP).astype(jnp.int32)
-        elif driver == "random":
-            k1, k2 = jax.random.split(k_drv)
-            scripted = jnp.where(jax.random.uniform(k1, (B,)) < p_stop, STOP, jax.random.randint(k2, (B,), 0, 3))
-        elif driver == "forward":
-            scripted = jnp.zeros((B,), jnp.int32)
-        ac, out = agent.act(params, k_act, ac, st.obs.rgb, q, greedy=greedy, action=scripted)
+        action = None if scripted is None else scripted_actions(scripted, episodes, st.info["steps"], k_drv, p_stop)
+        ac, out = agent.act(params, k_act, ac, st.obs.rgb, q, greedy=greedy, action=action)
         nxt = jax.vmap(env.step)(st, out.action)
         done = nxt.done & active
         # r_p: the geodesic progress of this step (the env's reward), 0 once the episode has ended
@@ -175,6 +172,21 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
         values=rec["values"], poses=jnp.concatenate([state.pose[None], rec["poses"]], 0),
         dist=jnp.concatenate([state.info["dist_to_target"][None], rec["dist"]], 0), imagined=rec["imagined"],
         final_logits=final_logits, n_actions=n, stopped=stopped, correct=correct, rgb=rec.get("rgb"))
+
+
+def scripted_actions(which, episodes: Episodes, steps, key, p_stop: float = 0.05) -> jax.Array:
+    """(B,) the actions of scripted driver SCRIPTED[which] (`which` may be traced) at step `steps`
+    (B,): "expert", the dataset's expert path from the spawn (stop once it has ended); "random",
+    uniform over the moves and stop with probability p_stop; "forward". Each is cheap, so all are
+    computed and one is picked."""
+    B = steps.shape[0]
+    La = episodes.expert_actions.shape[1]
+    a = jnp.take_along_axis(episodes.expert_actions, jnp.clip(steps, 0, La - 1)[:, None], axis=1)[:, 0]
+    expert = jnp.where((steps < La) & (a >= 0), a, STOP).astype(jnp.int32)
+    k1, k2 = jax.random.split(key)
+    random = jnp.where(jax.random.uniform(k1, (B,)) < p_stop, STOP, jax.random.randint(k2, (B,), 0, 3))
+    forward = jnp.zeros((B,), jnp.int32)
+    return jnp.stack([expert, random.astype(jnp.int32), forward])[which]
 
 
 def recent_frames(features, t, b, num_frames: int):
