@@ -175,9 +175,12 @@ class Physics:
     # -- agent state ----------------------------------------------------------------------
 
     def make_data(self, model: mjx.Model, pose) -> mjx.Data:
+        """The agent at rest at `pose`. Only qpos is set: the fields MuJoCo derives from it (body and
+        geom frames, contacts) are filled by the first `mjx.step`, which computes them from qpos and
+        qvel alone (an `mjx.forward` here changed no later pose, and cost every program with a reset
+        about 4 s of compile on a CPU)."""
         data = mjx.make_data(model)
-        data = data.replace(qpos=jnp.asarray(pose, jnp.float32))
-        return mjx.forward(model, data)
+        return data.replace(qpos=jnp.asarray(pose, jnp.float32))
 
     @staticmethod
     def pose(data: mjx.Data) -> jax.Array:
