@@ -78,10 +78,11 @@ def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
 
 def test_random_navigator(setup):
     ds, _, agent, params = setup
-    res = evaluate(agent, params, ds, "test", max_actions=20, batch_size=8, driver="random", levels=(0, 2), limit=8)
+    # the expert's budget and batch (expert_result): the scripted drivers share that compiled program
+    res = evaluate(agent, params, ds, "test", max_actions=40, batch_size=8, driver="random", levels=(0, 2), limit=8)
     assert set(res["aggregate"]) == {"T-10", "T-30", "T-50", "all"}
     assert res["aggregate"]["T-30"]["n"] == 0
     for e in res["episodes"]:
         assert all(np.isfinite(e[k]) for k in METRIC_NAMES)
-        assert e["episode_length"] <= 20
-        assert (e["stop"] == 1.0) == (e["episode_length"] < 20) or e["stop"] == 1.0
+        assert e["episode_length"] <= 40
+        assert (e["stop"] == 1.0) == (e["episode_length"] < 40) or e["stop"] == 1.0
