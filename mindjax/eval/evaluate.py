@@ -36,7 +36,7 @@ from mindjax.eval.metrics import METRIC_NAMES, accuracy_by_type, aggregate, epis
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train.agent import Agent
-from mindjax.train.episodes import DRIVERS, SCRIPTED, run_episodes, spawn_episodes
+from mindjax.train.episodes import run_episodes, scripted_index, spawn_episodes
 from mindjax.train.rewards import RewardConfig
 
 EVAL_MAX_ACTIONS = 100  # EmbodiedQA's evaluation budget
@@ -47,9 +47,8 @@ def evaluate_batch(agent: Agent, env: EQAEnv, params, key, batch, room, level, d
     """Metrics (`mindjax.eval.metrics.METRIC_NAMES`, each (B,)) of one batch of episodes from
     spawn `level` (B,), plus `valid` and, with `record`, the trajectory. The scripted drivers
     (expert, random, forward) share one compiled program: the driver is one of its inputs."""
-    if driver not in DRIVERS:
-        raise ValueError(f"driver must be one of {list(DRIVERS)} (got {driver!r})")
-    which = None if driver == "agent" else jnp.int32(SCRIPTED.index(driver))
+    i = scripted_index(driver)
+    which = None if i is None else jnp.int32(i)
     return _evaluate_batch(agent, env, params, key, batch, room, level, which, record)
 
 

@@ -117,12 +117,7 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     """Roll out B episodes for env.config.max_actions steps (see the module docstring). `driver`:
     one of DRIVERS, or an int array, the index of a scripted driver in SCRIPTED: then it may be
     traced, and one compiled program serves every scripted driver."""
-    if isinstance(driver, str):
-        if driver not in DRIVERS:
-            raise ValueError(f"run_episodes: driver must be one of {list(DRIVERS)} (got {driver!r})")
-        scripted = None if driver == "agent" else SCRIPTED.index(driver)
-    else:
-        scripted = driver
+    scripted = scripted_index(driver) if isinstance(driver, str) else driver
     T = env.config.max_actions
     B = episodes.start_pose.shape[0]
     planned_on = rewards.use_planned and agent.config.uses_mind and scripted is None
@@ -172,6 +167,14 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
         values=rec["values"], poses=jnp.concatenate([state.pose[None], rec["poses"]], 0),
         dist=jnp.concatenate([state.info["dist_to_target"][None], rec["dist"]], 0), imagined=rec["imagined"],
         final_logits=final_logits, n_actions=n, stopped=stopped, correct=correct, rgb=rec.get("rgb"))
+
+
+def scripted_index(driver: str):
+    """None for "agent", else the index of the scripted driver in SCRIPTED (a ValueError naming the
+    choices for any other name)."""
+    if driver not in DRIVERS:
+        raise ValueError(f"driver must be one of {list(DRIVERS)} (got {driver!r})")
+    return None if driver == "agent" else SCRIPTED.index(driver)
 
 
 def scripted_actions(which, episodes: Episodes, steps, key, p_stop: float = 0.05) -> jax.Array:
