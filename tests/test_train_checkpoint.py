@@ -81,6 +81,34 @@ def test_save_restore_round_trip_is_bitwise(tmp_path):
     assert_bitwise_equal(advance(restored, 2), advance(state, 2))
 
 
+def test_restore_into_shapes_only_is_the_same_state(tmp_path):
+    # what loading a finished stage restores into: jax.eval_shape's structs (no parameter drawn)
+    state = advance(make_state(), 3)
+    shapes = jax.eval_shape(lambda k: make_state(seed=1), jax.random.key(0)).replace(key=jax.random.key(5))
+    assert isinstance(shapes.params["enc"]["kernel"], jax.ShapeDtypeStruct)
+    with Checkpoints(str(tmp_path / "ckpt"), StageConfig()) as ck:
+        ck.save(state)
+        restored = ck.restore(shapes, 3)
+    assert_bitwise_equal(restored, state)
+    assert all(isinstance(x, jax.Array) for x in jax.tree.leaves(restored))
+
+
+def test_a_stage_template_of_shapes_matches_a_fresh_state():
+    from mindjax.train.agent import Agent
+    from mindjax.train.config import load_config
+    from mindjax.train.loop import STAGE_DEFS, abstract_state, camera_for, template_state
+    from mindjax.train.stage import StageContext
+
+    cfg = load_config("mind", overrides={"agent.size": "small"})
+    ctx = StageContext(Agent(cfg.agent), cfg.stage("reinforce"), camera_for(cfg.agent))
+    shapes = abstract_state(STAGE_DEFS["reinforce"], ctx)  # navigator, question, optimiser, baseline
+    fresh = template_state(STAGE_DEFS["reinforce"], ctx, jax.random.key(0))
+    assert jax.tree.structure(shapes) == jax.tree.structure(fresh)
+    for s, f in zip(jax.tree.leaves(shapes), jax.tree.leaves(fresh)):
+        assert (s.shape, s.dtype) == (f.shape, f.dtype)
+    assert not any(isinstance(x, jax.Array) for x in jax.tree.leaves(shapes.params))
+
+
 def test_resume_picks_the_latest_step_and_keeps_max_to_keep(tmp_path):
     state = make_state()
     d = str(tmp_path / "ckpt")

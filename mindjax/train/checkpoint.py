@@ -181,7 +181,14 @@ def _from_savable(tree, template):
 
 
 def _abstract(tree):
+    """The restore target of `tree`, whose leaves are arrays or jax.ShapeDtypeStructs (from
+    `jax.eval_shape`): one without a sharding is placed as a fresh array is, so that a state
+    restored into shapes enters a jitted function exactly as one restored into arrays (the same
+    compiled program)."""
     def spec(x):
+        if isinstance(x, jax.ShapeDtypeStruct):
+            sharding = x.sharding or jax.sharding.SingleDeviceSharding(jax.devices()[0])
+            return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=sharding)
         x = jnp.asarray(x) if not isinstance(x, jax.Array) else x
         return jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None))
     return jax.tree_util.tree_map(spec, _to_savable(tree))
@@ -234,8 +241,9 @@ class Checkpoints:
                                         describe_differences(saved, self.config, diff))
 
     def restore(self, template: Any, step: int, only: Optional[Sequence[str]] = None) -> Any:
-        """The state saved at `step`, with the structure, dtypes and shardings of `template`
-        (the config is checked first; `only` as in `check_config`)."""
+        """The state saved at `step`, with the structure, dtypes and shardings of `template` (arrays,
+        or jax.ShapeDtypeStructs: `mindjax.train.loop.abstract_state`); the config is checked
+        first, `only` as in `check_config`."""
         self.check_config(step, only)
         restored = self.manager.restore(step, args=ocp.args.Composite(
             state=ocp.args.StandardRestore(_abstract(template))))["state"]

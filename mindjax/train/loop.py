@@ -142,6 +142,14 @@ def template_state(stage: Stage, ctx: StageContext, key) -> TrainState:
     return TrainState.create(params, make_optimizer(ctx.config), key, extra=stage.init_extra(ctx, params))
 
 
+def abstract_state(stage: Stage, ctx: StageContext) -> TrainState:
+    """What a checkpoint of `stage` is restored into: the shapes and dtypes of `template_state`
+    (jax.ShapeDtypeStruct leaves; the key a real one), so that no parameter is drawn and no
+    initialisation compiled just to be overwritten."""
+    key = jax.random.key(0)
+    return jax.eval_shape(lambda k: template_state(stage, ctx, k), key).replace(key=key)
+
+
 def _finished(run_path: str, stage: str) -> bool:
     if not os.path.isfile(os.path.join(run_path, "summary.json")):
         return False
@@ -171,7 +179,7 @@ def load_stage_params(run_paths: list[str], stage: str, cfg: TrainConfig, camera
             continue
         st = STAGE_DEFS[stage]
         ctx = StageContext(Agent(cfg.agent), cfg.stage(stage), camera)
-        template = template_state(st, ctx, jax.random.key(0))
+        template = abstract_state(st, ctx)
         ck = Checkpoints(os.path.join(path, "checkpoints", stage), {"agent": config_to_dict(cfg.agent)})
         try:
             step = ck.latest_step()
