@@ -49,8 +49,10 @@ BUDGETS = {
     # the test suite's: every code path once, in a minute or two
     "smoke": Budget("smoke", "tiny", "small", (0, 1),
                     {s: 2 for s in STAGES},
-                    {"a2c.spawn_levels": ["T-10", "T-30"], "reinforce.spawn_levels": ["T-10", "T-30"],
-                     "bc.window": 8, "a2c.max_actions": 8, "reinforce.max_actions": 8,
+                    # RL as the test suite's fixture run trains it (tests/train_helpers.py), so that the
+                    # smoke tests' MIND a2c is the program that run compiled (JAX's persistent cache)
+                    {"a2c.max_actions": 12, "reinforce.max_actions": 12, "a2c.lr": 1e-3, "reinforce.lr": 1e-3,
+                     "bc.window": 8,
                      **{f"{s}.batch_size": 4 for s in STAGES},
                      # every update's metrics in metrics.jsonl (the suite reads them)
                      **{f"{s}.log_every": 1 for s in STAGES},
