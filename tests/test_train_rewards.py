@@ -81,6 +81,28 @@ def test_ablation_switches():
     assert final_reward(jnp.ones(5, bool), 3, cfg.without("r_f")).shape == (5,)
 
 
+def test_traced_switches_give_the_constant_switches_terms():
+    # what the RL updates do: the switches are inputs of one compiled program
+    cfg = RewardConfig(lambda_f=0.5, n_max=10)
+    correct, n = jnp.array([True, False, True]), jnp.array([4, 2, 12])
+    before, after = jnp.array([3.0, 2.0, 1.0]), jnp.array([2.75, 2.25, 1.0])
+    lm, lf, ans = jnp.array([[2.0, 0.0], [0.0, 1.0], [1.0, 1.0]]), jnp.zeros((3, 2)), jnp.array([0, 0, 1])
+
+    def terms(c):
+        return final_reward(correct, n, c), progressive_reward(before, after, c), planned_reward(lm, lf, ans, c)
+
+    traced = jax.jit(lambda sw: terms(cfg.with_switches(sw)))
+    for off in [(), ("r_f",), ("r_p",), ("r_m",), ("r_p", "r_m"), ("r_f", "r_p", "r_m")]:
+        const = cfg.without(*off)
+        for got, want in zip(traced(const.switches()), terms(const)):
+            np.testing.assert_array_equal(got, want)
+            assert got.dtype == want.dtype == jnp.float32
+        assert all(bool(jnp.all(t == 0)) for t, name in zip(terms(const), ("r_f", "r_p", "r_m")) if name in off)
+    assert traced._cache_size() == 1
+    with pytest.raises(ValueError, match="use_planned"):
+        cfg.with_switches({"use_final": True, "use_progressive": True})
+
+
 @pytest.mark.parametrize("field,value", [
     ("lambda_f", -0.1), ("lambda_f", float("nan")), ("lambda_f", True),
     ("n_max", 0), ("n_max", 2.5), ("use_final", 1), ("use_planned", "yes"), ("use_progressive", None),

@@ -385,10 +385,18 @@ def test_each_update_compiles_once(tiny, mind_run, tmp_path, stage):
         entry = train_stage(built, quiet=True)
     assert entry["final_step"] == steps
     update, ctx, scfg = built.update, built.ctx, built.ctx.config
-    assert update._cache_size() == 1, f"{stage}: the update was compiled {update._cache_size()} times"
+    n = update.program._cache_size()
+    assert n == 1, f"{stage}: the update was compiled {n} times"
     # the update of every run of this stage and context in the process (a later seed, a resume)
     assert loop.jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat)) is update
     # a run that differs only in the loop's fields (budget, cadence, questions) shares that update
     other = dataclasses.replace(ctx, config=dataclasses.replace(scfg, steps=7, log_every=3, checkpoint_every=2,
                                                                 split="val", questions=5))
     assert loop.jitted_update(STAGE_DEFS[stage], other, tuple(DataParallel().mesh.devices.flat)) is update
+    if stage in ("a2c", "reinforce"):
+        # the reward ablation's variants: their own switches, as inputs of the same program (that
+        # the switched-off terms are 0 through it: tests/test_experiments.py)
+        ablated = dataclasses.replace(ctx, config=dataclasses.replace(scfg, rewards=scfg.rewards.without("r_p", "r_m")))
+        got = loop.jitted_update(STAGE_DEFS[stage], ablated, tuple(DataParallel().mesh.devices.flat))
+        assert got.program is update.program and got is not update
+        assert not bool(got.inputs["rewards"]["use_progressive"]) and bool(update.inputs["rewards"]["use_progressive"])

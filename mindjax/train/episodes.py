@@ -120,7 +120,9 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     scripted = scripted_index(driver) if isinstance(driver, str) else driver
     T = env.config.max_actions
     B = episodes.start_pose.shape[0]
-    planned_on = rewards.use_planned and agent.config.uses_mind and scripted is None
+    # r_m is computed unless it cannot be paid (no MIND, a scripted driver) or is switched off by a
+    # constant; a traced switch (the RL stages' input) gates its computation at run time instead
+    planned_on = rewards.use_planned is not False and agent.config.uses_mind and scripted is None
 
     k_reset, k_run = jax.random.split(key)
     ep = jax.vmap(make_episode)(episodes.scene, episodes.start_pose, episodes.target_xy)
@@ -213,7 +215,7 @@ def planned_rewards(agent: Agent, params: dict, features, imagined, where, token
     masking (a test)."""
     T, B = where.shape
     N, K = T * B, agent.config.qa.num_frames
-    count = jnp.sum(where)
+    count = jnp.where(rewards.use_planned, jnp.sum(where), 0)  # switched off: no chunk runs
     (idx,) = jnp.nonzero(where.reshape(-1), size=N + B, fill_value=0)  # padded by one chunk
 
     def chunk(i, r):

@@ -228,11 +228,33 @@ def update_context(ctx: StageContext) -> StageContext:
     return dataclasses.replace(ctx, config=dataclasses.replace(cfg, **defaults))
 
 
-def jitted_update(stage: Stage, ctx: StageContext, devices: tuple):
-    """The jitted update of `stage` in `ctx` on `devices`: one per stage, context (up to its
-    LOOP_FIELDS) and devices in a process, so that runs of the same stage and config (seeds,
-    experiments, budgets) reuse its compilation."""
-    return _jitted_update(stage, update_context(ctx), devices)
+@dataclasses.dataclass(frozen=True, eq=False)
+class Update:
+    """A stage's jitted update, called as `update(state, frozen, batch) -> (state, terms,
+    metrics)`: `program` (jitted) takes the config's program inputs (`StageConfig.program_inputs`:
+    the RL reward switches) as a fourth argument, `inputs` here, so that configs differing only
+    there share its compilation."""
+
+    program: Callable
+    inputs: Optional[dict]
+
+    def __call__(self, state, frozen, batch):
+        return self.program(state, frozen, batch, self.inputs)
+
+
+def jitted_update(stage: Stage, ctx: StageContext, devices: tuple) -> Update:
+    """The update of `stage` in `ctx` on `devices`: one per stage, context (up to its LOOP_FIELDS)
+    and devices in a process, and one compiled program per context up to its program inputs too,
+    so that runs of the same stage and config (seeds, experiments, budgets, the reward ablation)
+    reuse its compilation."""
+    return _update(stage, update_context(ctx), devices)
+
+
+@functools.lru_cache(maxsize=32)
+def _update(stage: Stage, ctx: StageContext, devices: tuple) -> Update:
+    inputs = ctx.config.program_inputs()
+    program = _jitted_update(stage, dataclasses.replace(ctx, config=ctx.config.program_key()), devices)
+    return Update(program, DataParallel(list(devices)).replicate(inputs) if inputs else None)
 
 
 @functools.lru_cache(maxsize=32)

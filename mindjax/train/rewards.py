@@ -10,16 +10,22 @@
 
 Each term can be switched off in `RewardConfig` (MIND(BC+A3C) -r_p, -r_m, -r_p -r_m); a
 switched-off term is exactly 0. All functions broadcast over any batch shape and run under jit.
+A switch may also be a traced boolean (`RewardConfig.with_switches`): the RL stages' updates take
+the switches as inputs, so that one compiled program serves every variant of the ablation.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 
 import jax
 import jax.numpy as jnp
 
 from mindjax import checks
+
+
+SWITCHES = ("use_final", "use_progressive", "use_planned")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,6 +43,20 @@ class RewardConfig:
         checks.number(self, "lambda_f", allow_zero=True)
         checks.positive_int(self, "n_max")
 
+    def switches(self) -> dict:
+        """{field: bool array} of the three switches: what a jitted update takes as its input."""
+        return {f: jnp.asarray(getattr(self, f), bool) for f in SWITCHES}
+
+    def with_switches(self, values: dict) -> "RewardConfig":
+        """A copy whose switches are `values` (traced booleans under jit, so not validated; the
+        copy is only read inside the traced function, never hashed)."""
+        if set(values) != set(SWITCHES):
+            raise ValueError(f"RewardConfig.with_switches: expected the switches {list(SWITCHES)} (got {sorted(values)})")
+        out = copy.copy(self)
+        for f, v in values.items():
+            object.__setattr__(out, f, v)
+        return out
+
     def without(self, *terms: str) -> "RewardConfig":
         """The ablation config with the named terms ('r_f', 'r_p', 'r_m') switched off."""
         fields = {"r_f": "use_final", "r_p": "use_progressive", "r_m": "use_planned"}
@@ -50,20 +70,15 @@ def final_reward(correct, n_actions, config: RewardConfig = RewardConfig()) -> j
     """r_f: 1 + lambda_f * max(N_max - n, 0) where `correct`, else 0. correct bool (...), n_actions (...)."""
     correct = jnp.asarray(correct, bool)
     n = jnp.asarray(n_actions, jnp.float32)
-    shape = jnp.broadcast_shapes(correct.shape, n.shape)
-    if not config.use_final:
-        return jnp.zeros(shape, jnp.float32)
     bonus = 1.0 + jnp.float32(config.lambda_f) * jnp.maximum(jnp.float32(config.n_max) - n, 0.0)
-    return jnp.where(correct, bonus, 0.0).astype(jnp.float32)
+    return jnp.where(correct & config.use_final, bonus, 0.0).astype(jnp.float32)
 
 
 def progressive_reward(dist_before, dist_after, config: RewardConfig = RewardConfig()) -> jax.Array:
     """r_p = Dist(s_t) - Dist(s_{t+1}): positive when the agent came closer to the target."""
     before = jnp.asarray(dist_before, jnp.float32)
     after = jnp.asarray(dist_after, jnp.float32)
-    if not config.use_progressive:
-        return jnp.zeros(jnp.broadcast_shapes(before.shape, after.shape), jnp.float32)
-    return before - after
+    return jnp.where(config.use_progressive, before - after, 0.0).astype(jnp.float32)
 
 
 def answer_probability(logits, answer) -> jax.Array:
@@ -84,6 +99,5 @@ def planned_reward(logits_with_mental, logits_frames, answer, config: RewardConf
     lf = jnp.asarray(logits_frames, jnp.float32)
     if lm.shape != lf.shape:
         raise ValueError(f"planned_reward: logits_with_mental {lm.shape} and logits_frames {lf.shape} must have one shape")
-    if not config.use_planned:
-        return jnp.zeros(jnp.broadcast_shapes(lm.shape[:-1], jnp.shape(answer)), jnp.float32)
-    return answer_probability(lm, answer) - answer_probability(lf, answer)
+    gain = answer_probability(lm, answer) - answer_probability(lf, answer)
+    return jnp.where(config.use_planned, gain, 0.0).astype(jnp.float32)

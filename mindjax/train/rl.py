@@ -18,7 +18,7 @@ from mindjax import checks
 from mindjax.data.expert import SPAWN_LEVELS
 from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train.episodes import Trajectory, episode_summary, run_episodes, sample_levels, spawn_episodes
-from mindjax.train.rewards import RewardConfig
+from mindjax.train.rewards import SWITCHES, RewardConfig
 from mindjax.train.stage import StageConfig
 
 
@@ -44,6 +44,17 @@ class RLStageConfig(StageConfig):
             checks.bad(self, "spawn_levels", f"must be a non-empty tuple of {list(SPAWN_LEVELS)}")
         if not isinstance(self.rewards, RewardConfig):
             checks.bad(self, "rewards", "must be a RewardConfig")
+
+    # the reward switches are inputs of the update's program: the ablation's variants (and a2c
+    # with reinforce's rewards) compile one update
+    def program_inputs(self) -> dict:
+        return {"rewards": self.rewards.switches()}
+
+    def with_program_inputs(self, values: dict) -> "RLStageConfig":
+        return dataclasses.replace(self, rewards=self.rewards.with_switches(values["rewards"]))
+
+    def program_key(self) -> "RLStageConfig":
+        return dataclasses.replace(self, rewards=dataclasses.replace(self.rewards, **{f: True for f in SWITCHES}))
 
 
 class Data(NamedTuple):

@@ -23,7 +23,7 @@ split, questions: mindjax.train.loop.LOOP_FIELDS): runs differing only there sha
 CLI's choices, which stage produces which model) is derived from these declarations.
 
 `make_update` turns a stage into `update(state, frozen, batch) -> (state, terms, metrics)`,
-jitted by the caller: prepare, value_and_grad(loss), clip, Adam, after_update; `terms` holds the
+jitted by the caller (a fourth argument, `inputs`, takes the config's `program_inputs` as values): prepare, value_and_grad(loss), clip, Adam, after_update; `terms` holds the
 loss terms and their sum "loss". The update's randomness is `fold_in(state.key, state.step)`, so
 an update depends only on the state and the batch: a resumed run replays the same updates bit
 for bit.
@@ -65,6 +65,21 @@ class StageConfig:
         checks.one_of(self, "split", ("train", "val", "test"))
         checks.non_negative_int(self, "questions")
         checks.boolean(self, "cache")
+
+    # The values a jitted update takes as its inputs rather than as constants of its program, so
+    # that configs differing only there share one compiled program (`make_update`'s `inputs`):
+    # none here; the RL stages' reward switches (mindjax.train.rl).
+    def program_inputs(self) -> dict:
+        """{name: array}: this config's program inputs ({} when it has none)."""
+        return {}
+
+    def with_program_inputs(self, values: dict) -> "StageConfig":
+        """This config with `values` (as `program_inputs` gives them; traced under jit) in their place."""
+        return self
+
+    def program_key(self) -> "StageConfig":
+        """This config with its program inputs at fixed values: what the compiled update depends on."""
+        return self
 
 
 @dataclasses.dataclass(frozen=True)
@@ -165,21 +180,26 @@ def make_optimizer(cfg: StageConfig) -> optax.GradientTransformation:
 def make_update(stage: Stage, ctx: StageContext):
     optimizer = make_optimizer(ctx.config)
 
-    def update(state: TrainState, frozen: dict, batch: StageBatch):
+    def update(state: TrainState, frozen: dict, batch: StageBatch, inputs: Optional[dict] = None):
+        # `inputs`: the config's program inputs (StageConfig.program_inputs), in place of ctx's own
+        if inputs is not None:
+            ctx_ = dataclasses.replace(ctx, config=ctx.config.with_program_inputs(inputs))
+        else:
+            ctx_ = ctx
         key = jax.random.fold_in(state.key, state.step)
         k_prep, k_loss = jax.random.split(key)
         everything = {**frozen, **jax.lax.stop_gradient(state.params)}
-        data = stage.prepare(ctx, everything, state.extra, batch, k_prep)
+        data = stage.prepare(ctx_, everything, state.extra, batch, k_prep)
 
         def loss_fn(trained):
-            total, terms, metrics = stage.loss(ctx, {**frozen, **trained}, state.extra, data, k_loss)
+            total, terms, metrics = stage.loss(ctx_, {**frozen, **trained}, state.extra, data, k_loss)
             return total, (terms, metrics)
 
         (total, (terms, metrics)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         step = state.step + 1
-        extra, more = stage.after_update(ctx, state.extra, {**terms, **metrics}, step)
+        extra, more = stage.after_update(ctx_, state.extra, {**terms, **metrics}, step)
         terms = {**terms, "loss": total}
         metrics = {**metrics, **more, "grad_norm": optax.global_norm(grads)}
         return state.replace(params=params, opt_state=opt_state, step=step, extra=extra), terms, metrics
