@@ -274,22 +274,27 @@ def test_stop_terminates(vstep, state0):
         assert_trees_equal(vstep(s1, actions(a)), s1)
 
 
-def test_running_out_of_actions_truncates(state0):
-    short = EQAEnv(EnvConfig(max_actions=3))
-    step = jax.jit(jax.vmap(short.step))
-    # first half: three forwards (truncated); second half: stop as the third action (terminated)
+def _actions_taken(state, n):
+    """`state` as if its episode had taken n actions already (the module's compiled step then
+    reaches max_actions in a few steps, without a program of its own)."""
+    return state.replace(info=dict(state.info, steps=jnp.full_like(state.info["steps"], n)))
+
+
+def test_running_out_of_actions_truncates(env, vstep, state0):
+    n_max = env.config.max_actions
+    # first half: the last three actions forwards (truncated); second half: stop as the last (terminated)
     last = actions([FORWARD] * (B // 2) + [STOP] * (B - B // 2))
-    s = state0
+    s = _actions_taken(state0, n_max - 3)
     for _ in range(2):
-        s = step(s, actions(FORWARD))
+        s = vstep(s, actions(FORWARD))
         assert not bool(s.done.any()) and not bool(s.info["truncated"].any())
-    s = step(s, last)
+    s = vstep(s, last)
     half = np.arange(B) < B // 2
-    np.testing.assert_array_equal(s.info["steps"], 3)
+    np.testing.assert_array_equal(s.info["steps"], n_max)
     np.testing.assert_array_equal(s.info["truncated"], half)
     np.testing.assert_array_equal(s.info["terminated"], ~half)
     np.testing.assert_array_equal(s.done, True)
-    assert_trees_equal(step(s, actions(FORWARD)), s)
+    assert_trees_equal(vstep(s, actions(FORWARD)), s)
 
 
 # ---------------------------------------------------------------------------
@@ -404,10 +409,9 @@ def test_auto_reset_starts_a_pool_episode_after_stop(auto, keys, scenes, pool, p
         np.testing.assert_allclose(s2.info["dist_to_target"][b], ref.info["dist_to_target"][b], atol=1e-4)
 
 
-def test_auto_reset_after_truncation(env, keys, scenes, pool):
-    short = AutoResetWrapper(EQAEnv(EnvConfig(max_actions=2)))
-    areset, astep = jax.jit(jax.vmap(short.reset)), jax.jit(jax.vmap(short.step))
-    s = astep(areset(keys, scenes, pool), actions(TURN_LEFT))
+def test_auto_reset_after_truncation(auto, keys, scenes, pool):
+    wrapper, areset, astep = auto
+    s = astep(_actions_taken(areset(keys, scenes, pool), wrapper.config.max_actions - 2), actions(TURN_LEFT))
     assert not bool(s.done.any())
     s = astep(s, actions(TURN_LEFT))
     assert bool(s.info["truncated"].all()) and not bool(s.info["terminated"].any()) and bool(s.done.all())
