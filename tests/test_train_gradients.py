@@ -1,10 +1,10 @@
-"""No dead parameters: for every stage, one real batch of the tiny dataset through the stage's own
-prepare and loss, and every parameter leaf of every model the stage trains receives a non-zero
-gradient. (An encoder layer that no loss reads, handing its random projection downstream, fails
+"""No dead parameters: for every stage, one update on a real batch of the tiny dataset, through
+the stage's own jitted update, and every parameter leaf of every model the stage trains receives a
+non-zero gradient. (An encoder layer that no loss reads, handing its random projection downstream, fails
 here: that is how the perception CNN's `feature` layer once went unnoticed.)"""
 
 import jax
-import jax.numpy as jnp
+import numpy as np
 import pytest
 
 import train_helpers as th
@@ -22,24 +22,22 @@ def _path(p):
 
 @pytest.mark.parametrize("stage", STAGES)
 def test_every_trained_parameter_gets_a_gradient(tiny, mind_run, tmp_path, stage):
-    # the stage as run_stage builds it, in a fresh run taking its frozen models (and a2c / reinforce
-    # their start) from the fixture run; frames rendered, not cached (no cache to build for one batch)
+    # the stage's own jitted update, as run_stage builds it (the program the fixture run and other
+    # tests compiled), in a fresh run taking its frozen models (and a2c / reinforce their start)
+    # from the fixture run; frames rendered, not cached (no cache to build for one batch). Its
+    # first Adam step moves a parameter exactly where the gradient is not zero (the moments are that
+    # gradient alone: lr * g / (|g| + eps), then clipped by the global norm, which scales all alike)
     cfg = th.run_config("mind", **{f"{stage}.cache": False})
     with build_stage(stage, tiny, str(tmp_path / "run"), cfg, init_from=mind_run) as built:
-        st, ctx, frozen, state = built.stage, built.ctx, built.frozen, built.state
-        batch = built.batches.batch_at(0)
-    params = state.params
-    k_prep, k_loss = jax.random.split(jax.random.key(2))
-
-    @jax.jit
-    def grads(params):
-        data = st.prepare(ctx, {**frozen, **params}, state.extra, batch, k_prep)
-        return jax.grad(lambda p: st.loss(ctx, {**frozen, **p}, state.extra, data, k_loss)[0])(params)
-
-    g = grads(params)
-    assert set(g) == set(st.trains)
+        st, state, dp = built.stage, built.state, built.dp
+        assert int(state.step) == 0
+        before = jax.device_get(state.params)  # (the update donates the state)
+        after, terms, _ = built.update(state, built.frozen, dp.shard(built.batches.batch_at(0)))
+    after = jax.device_get(after.params)
+    assert set(after) == set(st.trains)
     skip = NOT_TRAINED_BY.get(stage, ())
-    dead = [_path(p) for p, x in jax.tree_util.tree_leaves_with_path(g)
-            if not any(_path(p).startswith(s) for s in skip) and not float(jnp.max(jnp.abs(x))) > 0]
+    moved = jax.tree_util.tree_map(lambda a, b: bool(np.any(a != b)), before, after)
+    dead = [_path(p) for p, m in jax.tree_util.tree_leaves_with_path(moved)
+            if not any(_path(p).startswith(s) for s in skip) and not m]
     assert not dead, f"stage {stage}: parameters with an all-zero gradient on a real batch: {dead}"
-    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(after)) and np.isfinite(float(terms["loss"]))
