@@ -60,12 +60,16 @@ def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
     ctx = StageContext(agent, cfg.qa, CameraConfig(width=64, height=64))
     data = jax.jit(lambda p, b: qa_stage.prepare(ctx, p, None, StageBatch(b), jax.random.key(0)))(params, batch)
     direct = agent.qa.answer(params["qa"], data.feats, data.mask, data.tokens, data.token_mask)
-    env = EQAEnv(EnvConfig(camera=CameraConfig(width=64, height=64), max_actions=40))
-    out = evaluate_batch(agent, env, params, jax.random.key(0), batch, jnp.asarray(ds["test"].questions["room"][
-        loader.indices[:N_QUESTIONS]]), jnp.zeros((N_QUESTIONS,), jnp.int32), driver="expert", record=True)
-    valid = np.asarray(out["valid"])
+    # evaluate_batch as `evaluate` calls it for expert_result (its batches of 8: its compiled program)
+    s = agent.config.image_size
+    env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=40))
+    rooms = jnp.asarray(ds["test"].questions["room"])
+    outs = [evaluate_batch(agent, env, params, jax.random.key(0), loader.batch(idx), rooms[idx],
+                           jnp.zeros((8,), jnp.int32), driver="expert")
+            for idx in np.split(np.asarray(loader.indices[:N_QUESTIONS], np.int32), N_QUESTIONS // 8)]
+    valid = np.concatenate([np.asarray(o["valid"]) for o in outs])
     assert valid.sum() >= N_QUESTIONS - 1
-    got = np.asarray(out["trajectory"].final_logits)
+    got = np.concatenate([np.asarray(o["logits"]) for o in outs])
     np.testing.assert_allclose(got[valid], np.asarray(direct)[valid], rtol=1e-5, atol=1e-6)
     # the logits depend on the frames: the same questions with frames shuffled across them answer otherwise
     perm = np.roll(np.arange(N_QUESTIONS), 1)

@@ -45,7 +45,7 @@ EVAL_MAX_ACTIONS = 100  # EmbodiedQA's evaluation budget
 def evaluate_batch(agent: Agent, env: EQAEnv, params, key, batch, room, level, driver: str = "agent",
                    record: bool = False):
     """Metrics (`mindjax.eval.metrics.METRIC_NAMES`, each (B,)) of one batch of episodes from
-    spawn `level` (B,), plus `valid` and, with `record`, the trajectory. The scripted drivers
+    spawn `level` (B,), plus `valid`, the answer's `logits` (B, A) and, with `record`, the trajectory. The scripted drivers
     (expert, random, forward) share one compiled program: the driver is one of its inputs."""
     i = scripted_index(driver)
     which = None if i is None else jnp.int32(i)
@@ -61,7 +61,7 @@ def _evaluate_batch(agent, env, params, key, batch, room, level, which, record):
     inside = jax.vmap(in_room)(eps.scene.room_rect, eps.room, xy)
     m = episode_metrics(jnp.swapaxes(traj.dist, 0, 1), traj.n_actions, traj.stopped, inside, traj.final_logits,
                         eps.answer)
-    out = {"metrics": m, "valid": eps.valid}
+    out = {"metrics": m, "valid": eps.valid, "logits": traj.final_logits}
     if record:
         out["trajectory"] = traj
     return out
