@@ -385,8 +385,9 @@ def test_each_update_compiles_once(tiny, mind_run, tmp_path, stage):
         entry = train_stage(built, quiet=True)
     assert entry["final_step"] == steps
     update, ctx, scfg = built.update, built.ctx, built.ctx.config
-    n = update.program._cache_size()
-    assert n == 1, f"{stage}: the update was compiled {n} times"
+    for part in (update.program, update.prepare):  # (RL stages: the rollout is a program of its own)
+        n = part._cache_size() if part is not None else 1
+        assert n == 1, f"{stage}: the update was compiled {n} times"
     # the update of every run of this stage and context in the process (a later seed, a resume)
     assert loop.jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat)) is update
     # a run that differs only in the loop's fields (budget, cadence, questions) shares that update
@@ -400,3 +401,8 @@ def test_each_update_compiles_once(tiny, mind_run, tmp_path, stage):
         got = loop.jitted_update(STAGE_DEFS[stage], ablated, tuple(DataParallel().mesh.devices.flat))
         assert got.program is update.program and got is not update
         assert not bool(got.inputs["rewards"]["use_progressive"]) and bool(update.inputs["rewards"]["use_progressive"])
+        # a2c and reinforce roll out with one program (their RL fields agree), and learn with their own
+        twin = "reinforce" if stage == "a2c" else "a2c"
+        tctx = dataclasses.replace(ctx, config=cfg.stage(twin))
+        got = loop.jitted_update(STAGE_DEFS[twin], tctx, tuple(DataParallel().mesh.devices.flat))
+        assert got.prepare is update.prepare and got.program is not update.program

@@ -55,4 +55,5 @@ def loss(ctx, params, extra, data, key):
 STAGE = Stage(name="a2c", config=A2CStageConfig, trains=("navigator", "question"),
               needs=("perception", "vae", "imagery", "qa"), prepare=rl.prepare, loss=loss, Data=rl.Data,
               key_metric="return", init_from="bc",
-              frames=lambda ctx: ctx.config.batch_size * ctx.config.max_actions)
+              frames=lambda ctx: ctx.config.batch_size * ctx.config.max_actions,
+              prepare_config=rl.rollout_config)

@@ -50,7 +50,9 @@ from mindjax.train.config import TrainConfig
 from mindjax.train.parallel import DataParallel
 from mindjax.train.registry import PRODUCERS, STAGE_DEFS, STAGES
 from mindjax.train.runs import RunDir, write_json_atomic
-from mindjax.train.stage import Stage, StageBatch, StageContext, Validation, make_optimizer, make_update
+from mindjax.train.stage import (
+    Stage, StageBatch, StageContext, Validation, make_learn, make_optimizer, make_prepare, make_update,
+)
 # sub-configs a model's parameters were trained against besides its own, checked when they are
 # loaded: the imagery model reads and predicts the codes of the VAE its stage had frozen
 CONFIG_READS = {"imagery": ("vae",)}
@@ -233,12 +235,17 @@ class Update:
     """A stage's jitted update, called as `update(state, frozen, batch) -> (state, terms,
     metrics)`: `program` (jitted) takes the config's program inputs (`StageConfig.program_inputs`:
     the RL reward switches) as a fourth argument, `inputs` here, so that configs differing only
-    there share its compilation."""
+    there share its compilation. For a stage with a `prepare_config`, `prepare` is its prepare
+    compiled apart (shared by the stages and configs it serves) and `program` the loss half, which
+    learns from prepare's data."""
 
     program: Callable
     inputs: Optional[dict]
+    prepare: Optional[Callable] = None
 
     def __call__(self, state, frozen, batch):
+        if self.prepare is not None:
+            batch = self.prepare(state.params, None, state.key, state.step, frozen, batch, self.inputs)
         return self.program(state, frozen, batch, self.inputs)
 
 
@@ -253,8 +260,24 @@ def jitted_update(stage: Stage, ctx: StageContext, devices: tuple) -> Update:
 @functools.lru_cache(maxsize=32)
 def _update(stage: Stage, ctx: StageContext, devices: tuple) -> Update:
     inputs = ctx.config.program_inputs()
-    program = _jitted_update(stage, dataclasses.replace(ctx, config=ctx.config.program_key()), devices)
-    return Update(program, DataParallel(list(devices)).replicate(inputs) if inputs else None)
+    inputs = DataParallel(list(devices)).replicate(inputs) if inputs else None
+    keyed = dataclasses.replace(ctx, config=ctx.config.program_key())
+    if stage.prepare_config is None:
+        return Update(_jitted_update(stage, keyed, devices), inputs)
+    prepare_ctx = dataclasses.replace(keyed, config=stage.prepare_config(keyed.config))
+    return Update(_jitted_learn(stage, keyed, devices), inputs, _jitted_prepare(stage.prepare, prepare_ctx))
+
+
+@functools.lru_cache(maxsize=32)
+def _jitted_prepare(prepare: Callable, ctx: StageContext):
+    # keyed by the prepare function and the config it reads: a2c's and reinforce's rollouts are one
+    # program (its outputs keep the shardings XLA gives them: the batch stays split over the devices)
+    return jax.jit(make_prepare(prepare, ctx))
+
+
+@functools.lru_cache(maxsize=32)
+def _jitted_learn(stage: Stage, ctx: StageContext, devices: tuple):
+    return DataParallel(list(devices)).jit(make_learn(stage, ctx)[0], donate_argnums=(0,))
 
 
 @functools.lru_cache(maxsize=32)

@@ -66,4 +66,5 @@ def after_update(ctx, extra, metrics, step):
 STAGE = Stage(name="reinforce", config=ReinforceStageConfig, trains=("navigator", "question"),
               needs=("perception", "vae", "imagery", "qa"), prepare=rl.prepare, loss=loss, Data=rl.Data, Extra=Extra,
               key_metric="return", init_from="bc", init_extra=init_extra,
-              after_update=after_update, frames=lambda ctx: ctx.config.batch_size * ctx.config.max_actions)
+              after_update=after_update, frames=lambda ctx: ctx.config.batch_size * ctx.config.max_actions,
+              prepare_config=rl.rollout_config)

@@ -57,6 +57,13 @@ class RLStageConfig(StageConfig):
         return dataclasses.replace(self, rewards=dataclasses.replace(self.rewards, **{f: True for f in SWITCHES}))
 
 
+def rollout_config(cfg: RLStageConfig) -> RLStageConfig:
+    """The RL fields of `cfg` (those `prepare` reads among them), the rest at their defaults: a2c
+    and reinforce configs that agree there share one compiled rollout (`Stage.prepare_config`)."""
+    own = set(f.name for f in dataclasses.fields(RLStageConfig)) - set(f.name for f in dataclasses.fields(StageConfig))
+    return RLStageConfig(**{f: getattr(cfg, f) for f in sorted(own)})
+
+
 class Data(NamedTuple):
     traj: Trajectory  # (T, B, ...) the episodes rolled out
     valid: jax.Array  # (B,) not padding

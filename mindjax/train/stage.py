@@ -23,8 +23,10 @@ split, questions: mindjax.train.loop.LOOP_FIELDS): runs differing only there sha
 CLI's choices, which stage produces which model) is derived from these declarations.
 
 `make_update` turns a stage into `update(state, frozen, batch) -> (state, terms, metrics)`,
-jitted by the caller (a fourth argument, `inputs`, takes the config's `program_inputs` as values): prepare, value_and_grad(loss), clip, Adam, after_update; `terms` holds the
-loss terms and their sum "loss". The update's randomness is `fold_in(state.key, state.step)`, so
+jitted by the caller (a fourth argument, `inputs`, takes the config's `program_inputs` as values):
+`make_prepare`'s half (prepare) then `make_learn`'s (value_and_grad(loss), clip, Adam,
+after_update), which the loop compiles apart for a stage with a `prepare_config`; `terms` holds
+the loss terms and their sum "loss". The update's randomness is `fold_in(state.key, state.step)`, so
 an update depends only on the state and the batch: a resumed run replays the same updates bit
 for bit.
 """
@@ -155,6 +157,11 @@ class Stage:
     cache_poses: Optional[Callable] = None
     frozen_frames: Optional[Callable] = None
     summary: tuple[str, ...] = ()  # final metrics also written at the top of the stage's summary entry
+    # (config) -> config: the fields `prepare` reads. Given, the loop compiles `prepare` as a program
+    # of its own, shared by every stage and config for which this gives the same (the RL stages'
+    # rollout: a2c and reinforce, the reward ablation), and the loss half apart; such a prepare
+    # reads no `extra` (it is handed None)
+    prepare_config: Optional[Callable] = None
 
     def __post_init__(self):
         if not (isinstance(self.config, type) and issubclass(self.config, StageConfig)):
@@ -177,32 +184,63 @@ def make_optimizer(cfg: StageConfig) -> optax.GradientTransformation:
     return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
 
 
-def make_update(stage: Stage, ctx: StageContext):
+def _with_inputs(ctx: StageContext, inputs: Optional[dict]) -> StageContext:
+    """ctx with the config's program inputs (StageConfig.program_inputs) set to `inputs`."""
+    return ctx if inputs is None else dataclasses.replace(ctx, config=ctx.config.with_program_inputs(inputs))
+
+
+def _keys(key, step):
+    """(prepare's, loss's) keys of update `step`: fold_in(state.key, step), split."""
+    return jax.random.split(jax.random.fold_in(key, step))
+
+
+def make_prepare(prepare: Callable, ctx: StageContext):
+    """The first half of an update: `(params, extra, key, step, frozen, batch, inputs=None) ->
+    Data`, a stage's `prepare` on the frozen and (gradient-stopped) trained parameters, with the
+    update's key for `prepare` (state.key, state.step) and the config's program inputs."""
+
+    def prepare_(params, extra, key, step, frozen, batch, inputs=None):
+        everything = {**frozen, **jax.lax.stop_gradient(params)}
+        return prepare(_with_inputs(ctx, inputs), everything, extra, batch, _keys(key, step)[0])
+
+    return prepare_
+
+
+def make_learn(stage: Stage, ctx: StageContext):
+    """The second half of an update: `(state, frozen, data, inputs=None) -> (state, terms,
+    metrics)`, value_and_grad of the stage's loss on `data`, clip, Adam, after_update."""
     optimizer = make_optimizer(ctx.config)
 
-    def update(state: TrainState, frozen: dict, batch: StageBatch, inputs: Optional[dict] = None):
-        # `inputs`: the config's program inputs (StageConfig.program_inputs), in place of ctx's own
-        if inputs is not None:
-            ctx_ = dataclasses.replace(ctx, config=ctx.config.with_program_inputs(inputs))
-        else:
-            ctx_ = ctx
-        key = jax.random.fold_in(state.key, state.step)
-        k_prep, k_loss = jax.random.split(key)
-        everything = {**frozen, **jax.lax.stop_gradient(state.params)}
-        data = stage.prepare(ctx_, everything, state.extra, batch, k_prep)
+    def learn(state: TrainState, frozen: dict, data, inputs: Optional[dict] = None):
+        here = _with_inputs(ctx, inputs)
+        k_loss = _keys(state.key, state.step)[1]
 
         def loss_fn(trained):
-            total, terms, metrics = stage.loss(ctx_, {**frozen, **trained}, state.extra, data, k_loss)
+            total, terms, metrics = stage.loss(here, {**frozen, **trained}, state.extra, data, k_loss)
             return total, (terms, metrics)
 
         (total, (terms, metrics)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         step = state.step + 1
-        extra, more = stage.after_update(ctx_, state.extra, {**terms, **metrics}, step)
+        extra, more = stage.after_update(here, state.extra, {**terms, **metrics}, step)
         terms = {**terms, "loss": total}
         metrics = {**metrics, **more, "grad_norm": optax.global_norm(grads)}
         return state.replace(params=params, opt_state=opt_state, step=step, extra=extra), terms, metrics
+
+    return learn, optimizer
+
+
+def make_update(stage: Stage, ctx: StageContext):
+    """`(update, optimizer)`: update(state, frozen, batch, inputs=None) is `make_learn`'s half
+    applied to `make_prepare`'s (one function, to be jitted whole; `inputs`: the config's program
+    inputs in place of ctx's own)."""
+    prepare = make_prepare(stage.prepare, ctx)
+    learn, optimizer = make_learn(stage, ctx)
+
+    def update(state: TrainState, frozen: dict, batch: StageBatch, inputs: Optional[dict] = None):
+        data = prepare(state.params, state.extra, state.key, state.step, frozen, batch, inputs)
+        return learn(state, frozen, data, inputs)
 
     return update, optimizer
 
