@@ -1,83 +1,100 @@
-"""Data parallelism: a bc and an a2c update on a 4-device CPU mesh equal the 1-device update.
+"""Data parallelism: the loop's bc and a2c updates on a 4-device CPU mesh equal the 1-device ones.
 
 The 4 host devices exist only in a fresh process (XLA_FLAGS is read when the CPU backend
-starts), so the comparison runs in a subprocess that prints one JSON object.
+starts), so that side runs in a subprocess that saves its results; the 1-device side runs here,
+where its programs are the suite's own (the same configs: bc rendering its frames as the gradient
+test trains it, the fixture run's a2c). On one device the loop runs a2c's rollout as a program of
+its own, on several the whole update as one (mindjax.train.loop): the test compares the two.
 """
 
 import json
+import os
 import subprocess
+
+import numpy as np
 
 import train_helpers as th
 
-SCRIPT = r"""
-import json, sys
-import jax, jax.numpy as jnp, numpy as np
-from mindjax.data import load_dataset
-from mindjax.train.agent import Agent
-from mindjax.train.config import load_config
-from mindjax.train.loop import STAGE_DEFS, StageData, camera_for, template_state
-from mindjax.train.parallel import DataParallel
-from mindjax.train.stage import StageContext, make_update
+UPDATES = 2
+# the suite's configs, from the fixture run's models
+CONFIGS = {"bc": {"bc.cache": False}, "a2c": {}}
 
-SMALL, B, UPDATES = json.loads(sys.argv[2]), 8, 2
-ds = load_dataset(sys.argv[1])
-devices = jax.devices()
-out = {"devices": len(devices), "platform": devices[0].platform}
-for stage in ("bc", "a2c"):
-    cfg = load_config("mind", overrides={**SMALL, f"{stage}.batch_size": B, f"{stage}.lr": 1e-3})
-    st, agent = STAGE_DEFS[stage], Agent(cfg.agent)
-    ctx = StageContext(agent, cfg.stage(stage), camera_for(cfg.agent), path_length=int(ds.config.max_actions))
-    frozen0 = agent.init(jax.random.key(1), st.needed("mind"))  # fresh frozen models
-    state0 = template_state(st, ctx, jax.random.key(2))  # a2c: a fresh navigator in place of bc's
-    data = StageData(ds, B, seed=0)
+
+def updates_on(devices, tiny, fixture, out) -> dict:
+    """{stage: results} of UPDATES loop updates (build_stage, the update it builds: a2c's rollout and
+    loss programs) of each of CONFIGS on `devices`: the parameters before and after, the last loss and
+    gradient norm, whether every batch leaf was split over the devices and the parameters replicated."""
+    import jax
+
+    from mindjax.train.loop import build_stage
+
+    n = len(devices)
     res = {}
-    for n in (1, len(devices)):
-        dp = DataParallel(devices[:n])
-        dp.check_batch_size(B)
-        update = dp.jit(make_update(st, ctx)[0])
-        state, frozen = dp.replicate(state0), dp.replicate(frozen0)
-        sharded = []
-        for step in range(UPDATES):
-            batch = dp.shard(data.batch_at(step))
-            sharded += [len(x.sharding.device_set) == n and len(x.addressable_shards) == n
-                        and all(s.data.shape[0] == x.shape[0] // n for s in x.addressable_shards)
-                        for x in jax.tree.leaves(batch)]
-            state, terms, metrics = update(state, frozen, batch)
-        leaves = jax.tree.leaves(state.params)
-        res[n] = {"params": [np.asarray(x) for x in jax.device_get(leaves)],
-                  "loss": float(terms["loss"]), "grad_norm": float(metrics["grad_norm"]), "sharded": all(sharded), "n_batch_leaves": len(sharded) // UPDATES,
-                  "params_replicated": all(len(x.sharding.device_set) == n and x.sharding.is_fully_replicated
-                                           for x in leaves)}
-    one, many = res[1], res[len(devices)]
-    init = [np.asarray(x) for x in jax.tree.leaves(state0.params)]
-    out[stage] = {
-        "sharded": many["sharded"], "n_batch_leaves": many["n_batch_leaves"],
-        "params_replicated": many["params_replicated"] and one["params_replicated"],
-        "allclose": all(np.allclose(a, b, rtol=1e-4, atol=1e-5) for a, b in zip(one["params"], many["params"])),
-        "max_abs_diff": max(float(np.max(np.abs(a - b))) for a, b in zip(one["params"], many["params"])),
-        "max_abs_change": max(float(np.max(np.abs(a - b))) for a, b in zip(one["params"], init)),
-        "loss": [one["loss"], many["loss"]],
-        # Adam's step barely depends on the gradient's scale, so equal parameters do not show that the
-        # devices' gradients are averaged (not summed): the gradient's norm does
-        "grad_norm": [one["grad_norm"], many["grad_norm"]],
-    }
-print(json.dumps(out))
+    for stage, extra in CONFIGS.items():
+        cfg = th.run_config("mind", **extra)
+        with build_stage(stage, tiny, os.path.join(out, f"{stage}-{n}"), cfg, init_from=fixture, devices=devices) as b:
+            state, dp = b.state, b.dp
+            init = [np.asarray(x) for x in jax.device_get(jax.tree.leaves(state.params))]  # (donated below)
+            sharded = []
+            for step in range(UPDATES):
+                batch = dp.shard(b.batches.batch_at(step))
+                sharded += [len(x.sharding.device_set) == n and len(x.addressable_shards) == n
+                            and all(s.data.shape[0] == x.shape[0] // n for s in x.addressable_shards)
+                            for x in jax.tree.leaves(batch)]
+                state, terms, metrics = b.update(state, b.frozen, batch)
+            leaves = jax.tree.leaves(state.params)
+            res[stage] = {"init": init, "params": [np.asarray(x) for x in jax.device_get(leaves)],
+                          "loss": float(terms["loss"]), "grad_norm": float(metrics["grad_norm"]),
+                          "sharded": all(sharded), "n_batch_leaves": len(sharded) // UPDATES,
+                          "params_replicated": all(len(x.sharding.device_set) == n and x.sharding.is_fully_replicated
+                                                   for x in leaves)}
+    return res
+
+
+SCRIPT = r"""
+import json, os, sys
+import jax, numpy as np
+TINY, FIXTURE, OUT, TESTS = sys.argv[1:5]
+sys.path.insert(0, TESTS)
+from test_train_parallel import updates_on
+devices = jax.devices()
+res = updates_on(devices, TINY, FIXTURE, OUT)
+for stage, r in res.items():
+    np.savez(os.path.join(OUT, f"{stage}.npz"), *r.pop("params"))
+    r.pop("init")
+print(json.dumps({"devices": len(devices), "platform": devices[0].platform, **res}))
 """
 
 
-def test_four_device_updates_equal_one_device(tiny):
+def test_four_device_updates_equal_one_device(tiny, mind_run, tmp_path):
+    import jax
+
     env = th.subprocess_env(XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
-    p = subprocess.run([th.PYTHON, "-c", SCRIPT, tiny, json.dumps(th.SMALL)], env=env, capture_output=True,
-                       text=True, timeout=600)
-    assert p.returncode == 0, p.stderr[-4000:]
-    out = json.loads(p.stdout.strip().splitlines()[-1])
+    p = subprocess.Popen([th.PYTHON, "-c", SCRIPT, tiny, mind_run, str(tmp_path), os.path.dirname(__file__)],
+                         env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        stdout, stderr = p.communicate(timeout=600)
+    finally:
+        p.kill()
+    ones = updates_on(jax.devices()[:1], tiny, mind_run, str(tmp_path))
+    assert p.returncode == 0, stderr[-4000:]
+    out = json.loads(stdout.strip().splitlines()[-1])
     assert out["devices"] == 4 and out["platform"] == "cpu"
-    for stage in ("bc", "a2c"):
-        r = out[stage]
+    for stage in CONFIGS:
+        r, one = out[stage], ones[stage]
+        with np.load(tmp_path / f"{stage}.npz") as f:
+            many = [f[f"arr_{i}"] for i in range(len(f.files))]
+        assert len(many) == len(one["params"])
         assert r["n_batch_leaves"] > 5, r
         assert r["sharded"], f"{stage}: a batch leaf is not split over the 4 devices"
-        assert r["params_replicated"], f"{stage}: the updated parameters are not replicated"
-        assert r["max_abs_change"] > 1e-4, f"{stage}: the updates changed nothing ({r})"
-        assert r["allclose"], f"{stage}: 4 devices differ from 1 ({r})"
-        assert abs(r["loss"][0] - r["loss"][1]) <= 1e-4 * (1 + abs(r["loss"][0])), r
-        assert r["grad_norm"][0] > 0 and abs(r["grad_norm"][0] - r["grad_norm"][1]) <= 1e-4 * r["grad_norm"][0], r
+        assert r["params_replicated"] and one["params_replicated"], f"{stage}: the updated parameters are not replicated"
+        change = max(float(np.max(np.abs(a - b))) for a, b in zip(one["params"], one["init"]))
+        assert change > 1e-4, f"{stage}: the updates changed nothing ({change})"
+        diff = max(float(np.max(np.abs(a - b))) for a, b in zip(one["params"], many))
+        assert all(np.allclose(a, b, rtol=1e-4, atol=1e-5) for a, b in zip(one["params"], many)), \
+            f"{stage}: 4 devices differ from 1 (max abs diff {diff})"
+        assert abs(one["loss"] - r["loss"]) <= 1e-4 * (1 + abs(one["loss"])), (one["loss"], r["loss"])
+        # Adam's step barely depends on the gradient's scale, so equal parameters do not show that the
+        # devices' gradients are averaged (not summed): the gradient's norm does
+        g1, g4 = one["grad_norm"], r["grad_norm"]
+        assert g1 > 0 and abs(g1 - g4) <= 1e-4 * g1, (g1, g4)

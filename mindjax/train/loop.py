@@ -262,17 +262,19 @@ def _update(stage: Stage, ctx: StageContext, devices: tuple) -> Update:
     inputs = ctx.config.program_inputs()
     inputs = DataParallel(list(devices)).replicate(inputs) if inputs else None
     keyed = dataclasses.replace(ctx, config=ctx.config.program_key())
-    if stage.prepare_config is None:
+    # On a mesh of several devices the whole update stays one program: the rollout compiled apart
+    # hung now and then on a 4-device CPU mesh (its devices waiting at two different collectives),
+    # which the whole update has not done (tests/test_train_parallel.py compares the two)
+    if stage.prepare_config is None or len(devices) > 1:
         return Update(_jitted_update(stage, keyed, devices), inputs)
     prepare_ctx = dataclasses.replace(keyed, config=stage.prepare_config(keyed.config))
-    return Update(_jitted_learn(stage, keyed, devices), inputs, _jitted_prepare(stage.prepare, prepare_ctx))
+    return Update(_jitted_learn(stage, keyed, devices), inputs, _jitted_prepare(stage.prepare, prepare_ctx, devices))
 
 
 @functools.lru_cache(maxsize=32)
-def _jitted_prepare(prepare: Callable, ctx: StageContext):
-    # keyed by the prepare function and the config it reads: a2c's and reinforce's rollouts are one
-    # program (its outputs keep the shardings XLA gives them: the batch stays split over the devices)
-    return jax.jit(make_prepare(prepare, ctx))
+def _jitted_prepare(prepare: Callable, ctx: StageContext, devices: tuple):
+    # keyed by the prepare function and the config it reads: a2c's and reinforce's rollouts are one program
+    return DataParallel(list(devices)).jit(make_prepare(prepare, ctx))
 
 
 @functools.lru_cache(maxsize=32)
