@@ -45,8 +45,8 @@ class RLStageConfig(StageConfig):
         if not isinstance(self.rewards, RewardConfig):
             checks.bad(self, "rewards", "must be a RewardConfig")
 
-    # the reward switches are inputs of the update's program: the ablation's variants (and a2c
-    # with reinforce's rewards) compile one update
+    # the reward switches are inputs of the update's program: the ablation's variants compile one
+    # update, and a2c's rollout is reinforce's despite their different default rewards (rollout_config)
     def program_inputs(self) -> dict:
         return {"rewards": self.rewards.switches()}
 
