@@ -157,10 +157,11 @@ class Stage:
     cache_poses: Optional[Callable] = None
     frozen_frames: Optional[Callable] = None
     summary: tuple[str, ...] = ()  # final metrics also written at the top of the stage's summary entry
-    # (config) -> config: the fields `prepare` reads. Given, the loop compiles `prepare` as a program
-    # of its own, shared by every stage and config for which this gives the same (the RL stages'
-    # rollout: a2c and reinforce, the reward ablation), and the loss half apart; such a prepare
-    # reads no `extra` (it is handed None)
+    # (config) -> config: the fields `prepare` reads. Given, the loop (on one device; on a mesh the
+    # update stays whole, mindjax.train.loop) compiles `prepare` as a program of its own, shared by
+    # every stage and config for which this gives the same (the RL stages' rollout: a2c and
+    # reinforce, the reward ablation), and the loss half apart; such a prepare reads no `extra`
+    # (it is handed None)
     prepare_config: Optional[Callable] = None
 
     def __post_init__(self):
