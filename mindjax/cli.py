@@ -41,11 +41,16 @@ from mindjax.data.config import PRESETS, SPLITS
 
 
 def enable_compilation_cache():
-    """JAX's persistent compilation cache, so a second run skips recompiling."""
+    """JAX's persistent compilation cache, so a second run skips recompiling: in $MINDJAX_JAX_CACHE
+    (default ~/.cache/mindjax/jax), unless this process has set JAX's cache directory already
+    (JAX_COMPILATION_CACHE_DIR, or jax.config in the program calling mindjax), which is then kept.
+    Switching it mid-process would lose the programs compiled so far: a program's cache key holds
+    the directory (XLA's autotune folder inside it), so none compiled before would be found again."""
     import jax
 
-    path = os.environ.get("MINDJAX_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "mindjax", "jax"))
-    jax.config.update("jax_compilation_cache_dir", path)
+    if not jax.config.jax_compilation_cache_dir:
+        path = os.environ.get("MINDJAX_JAX_CACHE", os.path.join(os.path.expanduser("~"), ".cache", "mindjax", "jax"))
+        jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
