@@ -2,8 +2,9 @@
 
 A program's cache key holds the cache directory (XLA's autotune folder inside it), so a process
 that switched directories half-way would find none of the programs it compiled before. The suite
-once did: its CLI tests called `mindjax.cli.main` in-process, which moved the worker from the
-suite's cache to ~/.cache/mindjax/jax, and the fixture run's programs were compiled a second time."""
+once did: its CLI tests called `mindjax.cli.main` in-process, which set the worker's directory to
+~/.cache/mindjax/jax. The cache JAX had opened stayed where it was, but the keys changed with the
+setting, so the fixture run's programs (its updates, rollout, validation) were compiled a second time."""
 
 import subprocess
 
