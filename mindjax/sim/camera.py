@@ -32,6 +32,7 @@ Depth is the distance along each pixel's unit ray; 0 where the ray hits nothing.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import flax.struct
@@ -217,8 +218,13 @@ def _pop_bits(words, k, none):
     return out, words
 
 
+@functools.partial(jax.jit, static_argnames="config")
 def render(scene: SceneArrays, pose, config: CameraConfig = CameraConfig()) -> Frame:
-    """Render one egocentric frame of `scene` from `pose` = (x, y, yaw). Pure; jit and vmap it."""
+    """Render one egocentric frame of `scene` from `pose` = (x, y, yaw). Pure; vmap it.
+
+    Jitted here (the camera config static): called on its own it runs as one program, not as a few
+    hundred operations dispatched one by one; inside a caller's jit or vmap it is inlined, and its
+    trace is made once per process for a given scene layout and camera, whichever program calls it."""
     pose = jnp.asarray(pose, jnp.float32)
     n_box = scene.box_center.shape[0]
     u, v = _image_plane(config)
