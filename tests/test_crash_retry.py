@@ -40,7 +40,10 @@ def _run(tmp_path, *files):
     shutil.copy(os.path.join(HERE, "conftest.py"), tmp_path / "conftest.py")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST_", "MINDJAX_TEST_"))}
     env.update(MINDJAX_TEST_MARKER=str(tmp_path / "crashed-once"), MINDJAX_JAX_CACHE=str(tmp_path / "jax_cache"))
-    out = subprocess.run([sys.executable, "-m", "pytest", "-n", "2", "--dist", "loadgroup", "-q", "-p", "no:cacheprovider",
+    # one worker restart: xdist runs a crashed test's module again on each new worker, up to 8
+    # restarts by default (2.5 s of imports each); the retry under test happens after them either way
+    out = subprocess.run([sys.executable, "-m", "pytest", "-n", "2", "--dist", "loadgroup", "--max-worker-restart", "1",
+                          "-q", "-p", "no:cacheprovider",
                           "--basetemp", str(tmp_path / "base"), "--rootdir", str(tmp_path), str(tmp_path)],
                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
     log = out.stdout + out.stderr
