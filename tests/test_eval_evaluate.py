@@ -59,7 +59,8 @@ def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
     batch = loader.batch(loader.indices[:N_QUESTIONS])
     ctx = StageContext(agent, cfg.qa, CameraConfig(width=64, height=64))
     data = jax.jit(lambda p, b: qa_stage.prepare(ctx, p, None, StageBatch(b), jax.random.key(0)))(params, batch)
-    direct = agent.qa.answer(params["qa"], data.feats, data.mask, data.tokens, data.token_mask)
+    answer = jax.jit(agent.qa.answer)  # (jitted: one program, not op by op)
+    direct = answer(params["qa"], data.feats, data.mask, data.tokens, data.token_mask)
     # evaluate_batch as `evaluate` calls it for expert_result (its batches of 8: its compiled program)
     s = agent.config.image_size
     env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=40))
@@ -73,7 +74,7 @@ def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
     np.testing.assert_allclose(got[valid], np.asarray(direct)[valid], rtol=1e-5, atol=1e-6)
     # the logits depend on the frames: the same questions with frames shuffled across them answer otherwise
     perm = np.roll(np.arange(N_QUESTIONS), 1)
-    shuffled = agent.qa.answer(params["qa"], data.feats[perm], data.mask[perm], data.tokens, data.token_mask)
+    shuffled = answer(params["qa"], data.feats[perm], data.mask[perm], data.tokens, data.token_mask)
     assert np.abs(np.asarray(shuffled) - np.asarray(direct))[valid & valid[perm]].max(axis=-1).min() > 1e-5
     acc = np.array([e["accuracy"] for e in expert_result["episodes"]])
     evalid = np.array([e["valid"] for e in expert_result["episodes"]])

@@ -50,8 +50,8 @@ def _one_question(agent, params, ds):
     cam = camera_for(agent.config)
     frames = jax.jit(jax.vmap(lambda pose: render(scene, pose, cam).rgb))  # the camera, one pose at a time
     rgb = np.asarray(frames(jnp.asarray(q["expert_poses"][qi, :n + 1])))
-    mu = np.asarray(agent.code(params, jnp.asarray(rgb)))
-    recon = np.asarray(agent.mental_image(params, jnp.asarray(mu)))
+    mu = np.asarray(jax.jit(agent.code)(params, jnp.asarray(rgb)))  # (jitted: one program, not op by op)
+    recon = np.asarray(jax.jit(agent.mental_image)(params, jnp.asarray(mu)))
     return rgb, mu, recon, q["actions"][qi, :n].astype(np.int32), n
 
 
@@ -70,7 +70,7 @@ def test_figures_of_one_question_match_independent_computations(world):
     ms = jnp.asarray(mu[:L])[:, None]
     targets = jnp.asarray(mu[np.minimum(np.arange(L) + AHEAD, n)])[:, None]
     mask = jnp.asarray(np.arange(L) + AHEAD <= n)[:, None]
-    want = agent.imagery.loss(params["imagery"], ms, jnp.asarray(acts)[:, None], targets, mask)
+    want = jax.jit(agent.imagery.loss)(params["imagery"], ms, jnp.asarray(acts)[:, None], targets, mask)
     np.testing.assert_allclose(r["imagery_nll"], float(want), rtol=1e-4)
     assert 0 <= r["active_units"] <= r["latent_dim"] == mu.shape[-1]
     assert r["active_units"] == int(np.sum(mu.var(axis=0) > 0.01))

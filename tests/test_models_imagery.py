@@ -131,11 +131,13 @@ def test_stability_bounds():
     vals = jnp.array([-1e4, -1.0, 0.0, 1e4], jnp.float32)
     logits = jnp.stack([jnp.roll(vals, i) for i in range(k)], -1)  # (d, k) entries of +-1e4
     means = -logits
+    # one compiled program for every case (op by op, each case would compile its own few hundred)
+    value_and_grad = jax.jit(jax.value_and_grad(lambda r, m: log_prob(mixture_from_raw(r, d, k, 1e-6), m),
+                                                argnums=(0, 1)))
     for scale_raw in (-1e4, 0.0, 1e4):
         raw = jnp.stack([logits, means, jnp.full((d, k), scale_raw)], -2).reshape(-1)
         for m in (vals, -vals, jnp.full((d,), 1e4), jnp.zeros(d)):
-            f = lambda r, m: log_prob(mixture_from_raw(r, d, k, 1e-6), m)
-            val, (gr, gm) = jax.value_and_grad(f, argnums=(0, 1))(raw, m)
+            val, (gr, gm) = value_and_grad(raw, m)
             assert np.isfinite(float(val)), (scale_raw, m)
             assert bool(jnp.all(jnp.isfinite(gr))) and bool(jnp.all(jnp.isfinite(gm))), (scale_raw, m)
     # a scale driven to the floor is 1e-6, never 0

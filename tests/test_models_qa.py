@@ -41,11 +41,12 @@ def test_answer_masks_and_attention(qa):
     # a masked frame does not matter
     changed = feats.at[1, 0].set(100.0)
     np.testing.assert_allclose(answer(params, changed, mask, TOKENS), logits, atol=1e-5)
-    att = model.attention(params, feats, mask, TOKENS)
+    attention = jax.jit(model.attention)  # (jitted: one program, not op by op)
+    att = attention(params, feats, mask, TOKENS)
     np.testing.assert_allclose(att.sum(-1), 1.0, rtol=1e-5)
     assert np.all(np.asarray(att)[1, :2] == 0)
     # the attention is spatial: one weight per cell of every frame, summing to the frame's weight
-    spatial = model.spatial_attention(params, feats, mask, TOKENS)
+    spatial = jax.jit(model.spatial_attention)(params, feats, mask, TOKENS)
     assert spatial.shape == (2, 5, 4)
     np.testing.assert_allclose(spatial.sum(-1), att, rtol=1e-5)
     assert float(np.ptp(np.asarray(spatial)[0, 0])) > 0  # cells of one frame are weighted apart
@@ -55,9 +56,9 @@ def test_answer_masks_and_attention(qa):
     # no frames at all: finite, zero attention
     none = jnp.zeros((2, 5), bool)
     assert bool(jnp.all(jnp.isfinite(answer(params, feats, none, TOKENS))))
-    assert float(jnp.abs(model.attention(params, feats, none, TOKENS)).max()) == 0.0
+    assert float(jnp.abs(attention(params, feats, none, TOKENS)).max()) == 0.0
     # vmap over examples = batched call
-    lv = jax.vmap(lambda f, m, t: model.answer(params, f, m, t))(feats, mask, TOKENS)
+    lv = jax.jit(jax.vmap(lambda f, m, t: model.answer(params, f, m, t)))(feats, mask, TOKENS)
     np.testing.assert_allclose(lv, logits, atol=1e-5)
 
 

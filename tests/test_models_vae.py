@@ -53,23 +53,24 @@ def test_loss_parts_jit_and_grad(small):
 
 def test_free_bits_charge_only_the_kl_above_them_per_dimension(small):
     vae, params, frames, *_ = small
-    mu, logvar = (np.asarray(x, np.float64) for x in vae.encode(params, frames))
+    mu, logvar = (np.asarray(x, np.float64) for x in jax.jit(vae.encode)(params, frames))
     kl_d = (0.5 * (np.exp(logvar) + mu**2 - 1.0 - logvar)).mean(axis=0)  # NumPy, per dimension
     free = float(np.median(kl_d))  # half the dimensions under it, half over
     key = jax.random.key(3)
-    plain, parts = vae.loss(params, key, frames, 2.0)
-    freed, parts_f = vae.loss(params, key, frames, 2.0, free)
+    loss = jax.jit(vae.loss)  # beta and free bits are inputs: one program for every call below
+    plain, parts = loss(params, key, frames, 2.0, 0.0)
+    freed, parts_f = loss(params, key, frames, 2.0, free)
     np.testing.assert_allclose(parts_f["kl"], kl_d.sum(), rtol=1e-5)  # the reported KL is the true one
     np.testing.assert_allclose(parts_f["recon"], parts["recon"], rtol=1e-6)
     np.testing.assert_allclose(freed, parts["recon"] + 2.0 * np.maximum(kl_d, free).sum(), rtol=1e-5)
     assert float(freed) > float(plain)  # the dimensions under `free` are charged `free`
     # the KL term's gradient (the loss at beta 1 less the loss at beta 0) vanishes when every
     # dimension is under its free bits, and is the plain KL's without them
-    kl_only = lambda p, fb: vae.loss(p, key, frames, 1.0, fb)[0] - vae.loss(p, key, frames, 0.0)[0]  # noqa: E731
+    kl_only = jax.jit(jax.grad(lambda p, fb: loss(p, key, frames, 1.0, fb)[0] - loss(p, key, frames, 0.0, 0.0)[0]))
     biggest = lambda g: max(float(jnp.abs(x).max()) for x in jax.tree.leaves(g))  # noqa: E731
-    g_plain = biggest(jax.grad(kl_only)(params, 0.0))
+    g_plain = biggest(kl_only(params, 0.0))
     assert g_plain > 0
-    assert biggest(jax.grad(kl_only)(params, float(kl_d.max()) + 1.0)) <= 1e-5 * g_plain
+    assert biggest(kl_only(params, float(kl_d.max()) + 1.0)) <= 1e-5 * g_plain
 
 
 def test_vmap_and_unbatched_agree(small):
