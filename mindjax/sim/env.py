@@ -18,6 +18,7 @@ jit such an action is carried out as stop and flagged in `info["invalid_action"]
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Any, Optional
 
 import flax.struct
@@ -124,6 +125,10 @@ class EQAEnv:
             metrics={"dist_to_target": dist, "r_p": zero}, info=info, scene=scene, target=df,
         )
 
+    # jitted (the env static: envs of one config are equal): inside a caller's jit or vmap it is
+    # inlined, and the MJX step is traced once per process for a given batch, whichever program
+    # steps the env (about a second each time otherwise)
+    @functools.partial(jax.jit, static_argnums=0)
     def transition(self, state: State, action) -> State:
         """Physics, distance and reward for one action; the observation is left as it was."""
         action = jnp.asarray(action, jnp.int32)
