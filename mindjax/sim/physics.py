@@ -134,7 +134,11 @@ class Physics:
     def __init__(self, config: PhysicsConfig = PhysicsConfig()):
         self.config = config
         self.mj_model = mujoco.MjModel.from_xml_string(template_mjcf(config))
-        self.model = mjx.put_model(self.mj_model)
+        # concrete arrays even when the env is built inside a trace (mindjax.train.rl builds one in its
+        # prepare): EQAEnv.transition's compiled programs are shared by equal envs, so its constants
+        # must not be one trace's tracers
+        with jax.ensure_compile_time_eval():
+            self.model = mjx.put_model(self.mj_model)
         self.first_box = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "box_0")
         self.first_slot = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "contact_0")
         self.floor = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
