@@ -194,18 +194,18 @@ def test_step_does_not_retrace(vstep, state0):
     assert vstep._cache_size() == 1
 
 
-def test_envs_built_inside_traces_step_like_one_built_outside(state0):
-    """An env built inside a jitted function (the RL stages build theirs in their prepare) steps
-    there as one built outside does, in two programs in turn: the transition's compiled program is
-    shared by equal envs, so what an env holds must not be one trace's values. (A config no other
-    test uses: the first env of it is built inside a trace.)"""
+def test_envs_built_inside_traces_step_like_one_built_outside(vstep, state0):
+    """An env built inside a jitted function (the RL stages build theirs in their prepare) moves the
+    agent there as one built outside does, in two programs in turn: the transition's compiled
+    program is shared by equal envs, so what an env holds must not be one trace's values. (A config
+    no other test uses, so that the first env of it is built inside a trace; its max_actions moves
+    no pose.)"""
     config = EnvConfig(max_actions=17)
     a = actions(FORWARD)
-    got = [jax.jit(lambda s, a: [getattr(jax.vmap(EQAEnv(config).step)(s, a), f) for f in fields])(state0, a)[0]
-           for fields in (("pose",), ("pose", "reward"))]  # two programs, each building its own env
-    want = np.asarray(jax.jit(jax.vmap(EQAEnv(config).step))(state0, a).pose)
-    for g in got:
-        np.testing.assert_array_equal(np.asarray(g), want)
+    want = np.asarray(vstep(state0, a).pose)
+    for fields in (("pose",), ("pose", "reward")):  # two programs, each building its own env
+        got = jax.jit(lambda s, a: [getattr(jax.vmap(EQAEnv(config).transition)(s, a), f) for f in fields])(state0, a)
+        np.testing.assert_array_equal(np.asarray(got[0]), want)
 
 
 # ---------------------------------------------------------------------------
