@@ -40,8 +40,8 @@ def _run(tmp_path, *files):
     shutil.copy(os.path.join(HERE, "conftest.py"), tmp_path / "conftest.py")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("PYTEST_", "MINDJAX_TEST_"))}
     env.update(MINDJAX_TEST_MARKER=str(tmp_path / "crashed-once"), MINDJAX_JAX_CACHE=str(tmp_path / "jax_cache"))
-    # one worker restart: xdist runs a crashed test's module again on each new worker, up to 8
-    # restarts by default (2.5 s of imports each); the retry under test happens after them either way
+    # one worker restart: by default xdist handed the always-crashing test to each new worker, up to
+    # 8 restarts (2.5 s of imports each); the retry under test comes after them either way
     out = subprocess.run([sys.executable, "-m", "pytest", "-n", "2", "--dist", "loadgroup", "--max-worker-restart", "1",
                           "-q", "-p", "no:cacheprovider",
                           "--basetemp", str(tmp_path / "base"), "--rootdir", str(tmp_path), str(tmp_path)],

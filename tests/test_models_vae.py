@@ -66,11 +66,11 @@ def test_free_bits_charge_only_the_kl_above_them_per_dimension(small):
     assert float(freed) > float(plain)  # the dimensions under `free` are charged `free`
     # the KL term's gradient (the loss at beta 1 less the loss at beta 0) vanishes when every
     # dimension is under its free bits, and is the plain KL's without them
-    kl_only = jax.jit(jax.grad(lambda p, fb: loss(p, key, frames, 1.0, fb)[0] - loss(p, key, frames, 0.0, 0.0)[0]))
+    kl_grad = jax.jit(jax.grad(lambda p, fb: loss(p, key, frames, 1.0, fb)[0] - loss(p, key, frames, 0.0, 0.0)[0]))
     biggest = lambda g: max(float(jnp.abs(x).max()) for x in jax.tree.leaves(g))  # noqa: E731
-    g_plain = biggest(kl_only(params, 0.0))
+    g_plain = biggest(kl_grad(params, 0.0))
     assert g_plain > 0
-    assert biggest(kl_only(params, float(kl_d.max()) + 1.0)) <= 1e-5 * g_plain
+    assert biggest(kl_grad(params, float(kl_d.max()) + 1.0)) <= 1e-5 * g_plain
 
 
 def test_vmap_and_unbatched_agree(small):
