@@ -12,6 +12,7 @@ import os
 import pytest
 
 from mindjax.experiments import ablation, fewshot, table1
+from test_experiments_verdicts import expected_verdict
 
 pytestmark = pytest.mark.xdist_group("smoke-runs")  # with tests/test_eval_cli.py
 
@@ -95,13 +96,11 @@ def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
     assert len(verdicts) == len(res["claims"])
     assert [line[4:line.index("**", 4)] for line in verdicts] == [c["verdict"] for c in res["claims"]]
     assert all(c["verdict"] in VERDICTS for c in res["claims"])
-    for c in res["claims"]:  # each verdict follows from its own numbers (tests/test_experiments_verdicts.py)
+    for c in res["claims"]:  # each verdict follows from its own numbers, in the claim's direction
         if c["a"]["mean"] is not None and c["b"]["mean"] is not None:
-            assert abs(c["gap"]) == pytest.approx(abs(c["a"]["mean"] - c["b"]["mean"]))
-            within = abs(c["gap"]) <= max(c["a"]["std"], c["b"]["std"])
-            assert c["verdict"].startswith("supported" if c["gap"] > 0 and not within else
-                                           "weakly" if c["gap"] > 0 else "not supported"), c
-            assert ("within one std" in c["verdict"]) == within, c
+            higher = c["gap"] == pytest.approx(c["a"]["mean"] - c["b"]["mean"])
+            assert higher or c["gap"] == pytest.approx(c["b"]["mean"] - c["a"]["mean"]), c
+            assert c["verdict"] == expected_verdict(c["a"], c["b"], higher), c
     if n_rows:
         assert len(saved["rows"]) == n_rows
         # two navigator seeds; the oracle row (one shared pretraining) once
