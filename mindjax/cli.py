@@ -213,7 +213,7 @@ def _eval_imagery(args, agent, params, data) -> int:
     from mindjax.eval.imagery import imagery_metrics, trained_ahead, write_imagery_eval
 
     ahead = trained_ahead(args.run) if args.ahead is None else args.ahead  # default: the k it trained for
-    result = imagery_metrics(agent, params, load_dataset(data), split=args.split, ahead=int(ahead),
+    result = imagery_metrics(agent, params, load_dataset(data), split=args.split, ahead=ahead,
                              questions=args.questions, progress=not args.quiet)
     result.update(run=os.path.abspath(args.run), variant=agent.config.variant)
     paths = write_imagery_eval(args.run, result)

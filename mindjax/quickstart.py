@@ -118,6 +118,10 @@ def _pictures(out, ds, runs) -> dict:
     return pics
 
 
+def _future(ahead):
+    return "at the next planner step" if ahead is None else f"{ahead} actions on"
+
+
 def _fmt(v):
     return "–" if v is None else f"{v:.3f}"
 
@@ -147,8 +151,8 @@ def _write_report(out, results, pics, timings):
         "## Learning curves", "", f"![mind]({rel(pics['curves_mind'])})", f"![pacman]({rel(pics['curves_pacman'])})", "",
         "## What MIND imagines", "", f"Question: {pics['question']}", "",
         "Top: the frames the agent saw at its planner steps; middle: the decoded mental image of the code",
-        f"the imagery model predicts {pics['ahead']} actions on, after the action chosen there; bottom: the frame",
-        f"the agent really saw {pics['ahead']} actions later (white: the episode had ended). An imagination that",
+        f"the imagery model predicts {_future(pics['ahead'])}, after the action chosen there; bottom: the frame",
+        "the agent really saw there (white: the episode had ended first). An imagination that",
         "predicts looks like the bottom row, not like the top one.", "",
         f"![mental images]({rel(pics['mental_grid'])})", "", f"![episode]({rel(pics['mental_gif'])})", "",
         "## Paths", "", f"![top-down]({rel(pics['topdown'])})", "",

@@ -132,3 +132,35 @@ def test_a_run_without_a_world_model_is_refused(world):
     pacman = Agent(dataclasses.replace(cfg, variant="pacman", navigator=dataclasses.replace(cfg.navigator, use_mind=False)))
     with pytest.raises(ValueError, match="variant 'pacman' has no world model"):
         imagery_metrics(pacman, params, ds, questions=1)
+
+
+def test_planner_stepped_figures_target_the_next_planner_step(world):
+    """With imagery.stepping="planner" the figures pair each planner step of the expert path but the
+    stop (the rule in words, NumPy) with the next one: copy figures by hand, the NLL as the imagery
+    loss with the carry held between planner steps; `ahead` is refused for such a model."""
+    import dataclasses
+
+    from model_helpers import expert_plan_reference
+    from mindjax.train.agent import Agent
+
+    agent, params, ds = world
+    cfg = agent.config
+    planner = Agent(dataclasses.replace(cfg, imagery=dataclasses.replace(cfg.imagery, stepping="planner")))
+    r = imagery_metrics(planner, params, ds, split="test", questions=1)
+    rgb, mu, recon, acts, n = _one_question(planner, params, ds)
+    plan = expert_plan_reference(acts[:, None], cfg.navigator.max_repeats)[0][:, 0]
+    steps = np.flatnonzero(plan)
+    now, future = steps[:-1], steps[1:]  # the last planner step is the stop
+    assert acts[steps[-1]] == 3 and r["imagery_steps"] == len(now) and r["stepping"] == "planner"
+    np.testing.assert_allclose(r["mean_ahead"], np.mean(future - now), rtol=1e-6)
+    np.testing.assert_allclose(r["copy_mse"], np.mean((recon[now] - rgb[future]) ** 2), rtol=1e-4)
+    np.testing.assert_allclose(r["copy_nll"], -stats.norm.logpdf(mu[future], loc=mu[now], scale=1.0).mean(), rtol=1e-4)
+    nxt = np.full(n, n)
+    nxt[now] = future
+    targets = jnp.asarray(mu[np.minimum(nxt, n)])[:, None]
+    mask = jnp.asarray(np.isin(np.arange(n), now))[:, None]
+    want = jax.jit(planner.imagery.loss)(params["imagery"], jnp.asarray(mu[:n])[:, None], jnp.asarray(acts)[:, None],
+                                         targets, mask, jnp.asarray(plan)[:, None])
+    np.testing.assert_allclose(r["imagery_nll"], float(want), rtol=1e-4)
+    with pytest.raises(ValueError, match="stepping='planner'"):
+        imagery_metrics(planner, params, ds, ahead=5, questions=1)

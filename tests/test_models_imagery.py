@@ -163,3 +163,29 @@ def test_config_and_key_checks(model):
         sample(jax.random.key(0), Mixture(jnp.zeros((1, 2)), jnp.zeros((1, 2)), jnp.ones((1, 2))), 0.0)
     with pytest.raises(TypeError, match="typed PRNG key"):
         sample(jax.random.PRNGKey(0), Mixture(jnp.zeros((1, 2)), jnp.zeros((1, 2)), jnp.ones((1, 2))))
+
+
+def test_observe_with_steps_holds_the_carry_between_them(model):
+    """`observe(steps=)` (planner stepping): the carry moves on only at the marked steps, so the
+    mixtures there are those of observing the marked pairs alone, in order; elsewhere the step's
+    mixture is computed from the held carry."""
+    im, params = model
+    ms = jax.random.normal(jax.random.key(5), (7, 2, 8))
+    acts = jax.random.randint(jax.random.key(6), (7, 2), 0, 4)
+    steps = np.array([[1, 1], [0, 1], [0, 0], [1, 0], [0, 1], [1, 1], [0, 0]], bool)
+    carry, mix = jax.jit(im.observe)(params, im.initial_carry((2,)), ms, acts, jnp.asarray(steps))
+    for b in range(2):
+        idx = np.flatnonzero(steps[:, b])
+        c1, alone = im.observe(params, im.initial_carry((1,)), ms[idx, b][:, None], acts[idx, b][:, None])
+        np.testing.assert_allclose(mix.mean[idx, b], alone.mean[:, 0], atol=1e-5)
+        np.testing.assert_allclose(im.hidden(carry)[b], im.hidden(c1)[0], atol=1e-5)
+        # an unmarked step reads the carry after the marked steps before it
+        t = int(np.flatnonzero(~steps[:, b])[-1])
+        before = idx[idx < t]
+        c2, _ = im.observe(params, im.initial_carry((1,)), ms[before, b][:, None], acts[before, b][:, None])
+        _, m_t = im.step(params, c2, ms[t, b][None], acts[t, b][None])
+        np.testing.assert_allclose(mix.mean[t, b], m_t.mean[0], atol=1e-5)
+    # with every step marked it is the plain scan
+    _, plain = im.observe(params, im.initial_carry((2,)), ms, acts)
+    _, marked = im.observe(params, im.initial_carry((2,)), ms, acts, jnp.ones((7, 2), bool))
+    np.testing.assert_allclose(plain.mean, marked.mean, atol=1e-6)

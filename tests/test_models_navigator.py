@@ -196,3 +196,28 @@ def test_config_validation():
     with pytest.raises(ValueError, match="image_dim"):
         nav = Navigator(NavigatorConfig(**SMALL))
         nav.planner_step(None, nav.initial_planner_carry((1,)), jnp.zeros((1, 5)), jnp.zeros((1, 8)), jnp.zeros((1,), jnp.int32), jnp.zeros((1, 12)))
+
+
+@pytest.mark.parametrize("max_repeats", [5, 2])
+def test_expert_planner_steps_are_the_teacher_forced_rule(setup, max_repeats):
+    """`expert_planner_steps` (no networks) gives the planner steps that `policy_step`, teacher-forced
+    with an expert's actions and no `planned`, takes, and both match the rule in words (NumPy)."""
+    from model_helpers import expert_plan_reference
+    from mindjax.models.navigator import expert_planner_steps
+
+    nav, params, feats, q, mind, _ = setup
+    nav = Navigator(NavigatorConfig(**{**SMALL, "max_repeats": max_repeats}))
+    rng = np.random.default_rng(max_repeats)
+    runs = [(int(rng.integers(0, 3)), int(rng.integers(1, 9))) for _ in range(6)]  # runs longer than the cap too
+    seq = np.concatenate([np.full(n, a) for a, n in runs] + [[3]])[:T]
+    acts = np.stack([seq, np.roll(seq, 3), np.r_[seq[:5], 3, seq[6:]]], 1).astype(np.int32)  # (T, B), a mid stop
+    got = np.asarray(jax.jit(expert_planner_steps, static_argnums=1)(jnp.asarray(acts), max_repeats))
+
+    def body(carry, x):
+        f, m, a = x
+        return nav.policy_step(params, None, carry, f, q, m, action=a)
+
+    _, out = jax.lax.scan(body, nav.initial_carry((B,)), (feats, mind, jnp.asarray(acts)))
+    np.testing.assert_array_equal(got, np.asarray(out.planned))
+    np.testing.assert_array_equal(got, expert_plan_reference(acts, max_repeats)[0])
+    assert (~got).any() and got[1:].any()

@@ -12,14 +12,14 @@ import pytest
 
 from mindjax.data import load_dataset
 from mindjax.train import bc
-from mindjax.train.agent import Agent, AgentConfig, imagery_states
+from mindjax.train.agent import Agent, AgentConfig
 from mindjax.train.bc import BCStageConfig
 from mindjax.train.loop import StageData
 from mindjax.train.stage import StageContext, render_poses
 from mindjax.sim import CameraConfig
 
 import train_helpers as th
-from mindjax.actions import STOP
+from model_helpers import expert_plan_reference
 
 T, B = 12, 3
 
@@ -75,7 +75,7 @@ def test_replay_reproduces_a_sampled_rollout(mind_agent):
     np.testing.assert_array_equal(rep.forced, rec["forced"])
     assert (np.asarray(rec["controller_log_prob"]) != 0).any()
     # the planner read the imagery state after (m_0, a_0) .. (m_{t-1}, a_{t-1}): what bc recomputes
-    minds = imagery_states(agent.imagery, params["imagery"], rec["codes"], rec["actions"])
+    minds = agent.imagery_states(params, rec["codes"], rec["actions"])
     np.testing.assert_allclose(minds, rec["minds"], **tol)
     assert np.abs(rec["minds"][1:]).max() > 0
 
@@ -125,19 +125,6 @@ def test_planned_reward_after_the_rollout_is_the_per_step_one(mind_agent):
     np.testing.assert_allclose(np.asarray(logits).reshape(rec["logits"].shape), rec["logits"], rtol=1e-4, atol=1e-5)
 
 
-def _expert_plan_reference(actions, max_repeats):
-    """Where the planner chooses along an expert's actions (T, B), in plain Python: the first step,
-    after a stop, after max_repeats repeats (all forced), and wherever the action changes."""
-    plan, forced = np.zeros(actions.shape, bool), np.zeros(actions.shape, bool)
-    for b in range(actions.shape[1]):
-        prev, reps = None, 0
-        for t, a in enumerate(actions[:, b]):
-            forced[t, b] = prev is None or prev == STOP or reps >= max_repeats
-            plan[t, b] = forced[t, b] or a != prev
-            reps, prev = (1 if plan[t, b] else reps + 1), a
-    return plan, forced
-
-
 def test_an_expert_drives_act_and_replay_by_one_rule(mind_agent):
     """Actions handed to Agent.act (an expert driving the agent) and the same actions replayed with
     no recorded planner steps (behaviour cloning) take the one teacher-forced policy step: the
@@ -150,7 +137,7 @@ def test_an_expert_drives_act_and_replay_by_one_rule(mind_agent):
     rgb = jax.random.uniform(jax.random.key(7), (T, B, 64, 64, 3))
     rec = jax.device_get(_act_scan(agent)(params, jax.random.key(8), rgb, q, jnp.asarray(actions)))
     np.testing.assert_array_equal(rec["actions"], actions)
-    plan, forced = _expert_plan_reference(actions, agent.config.navigator.max_repeats)
+    plan, forced = expert_plan_reference(actions, agent.config.navigator.max_repeats)
     np.testing.assert_array_equal(rec["planned"], plan)
     np.testing.assert_array_equal(rec["forced"], forced)
     rep = jax.device_get(agent.replay(params["navigator"], q, rec["features"], rec["minds"], jnp.asarray(actions)))
@@ -162,12 +149,42 @@ def test_an_expert_drives_act_and_replay_by_one_rule(mind_agent):
         np.testing.assert_allclose(got, rec[want], **tol)
 
 
-def test_bc_inputs_are_what_the_agent_reads_behind_the_expert(tiny, mind_agent):
+def _planner_stepped(cfg):
+    return dataclasses.replace(cfg, imagery=dataclasses.replace(cfg.imagery, stepping="planner"))
+
+
+def test_planner_stepped_imagery_moves_on_at_the_planner_steps_only(mind_agent):
+    """With imagery.stepping="planner" (the paper's), a sampled rollout's planner reads an imagery
+    state that the controller's repeats leave as it was, and that is the state after the (m_t, a_t)
+    of the planner steps before it: what `imagery_states` rebuilds from the rollout's planner steps."""
+    agent, params, q = mind_agent
+    agent = Agent(_planner_stepped(agent.config))
+    rgb = jax.random.uniform(jax.random.key(12), (T, B, 64, 64, 3))
+    rec = jax.device_get(_act_scan(agent)(params, jax.random.key(13), rgb, q))
+    planned, minds = np.asarray(rec["planned"]), np.asarray(rec["minds"])
+    assert planned.any() and (~planned[1:]).any()
+    held = ~planned[:-1]  # after a step the planner did not take, the next step reads the same state
+    np.testing.assert_array_equal(minds[1:][held], minds[:-1][held])
+    assert np.abs(minds[1:][planned[:-1]] - minds[:-1][planned[:-1]]).max() > 1e-4
+    tol = dict(rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(agent.imagery_states(params, rec["codes"], rec["actions"], rec["planned"]), minds, **tol)
+    # by hand: the imagery model stepped over the planner steps' pairs alone
+    for b in range(B):
+        c = agent.imagery.initial_carry(())
+        for t in range(T):
+            np.testing.assert_allclose(minds[t, b], agent.imagery.hidden(c), **tol)
+            if planned[t, b]:
+                c, _ = agent.imagery.step(params["imagery"], c, rec["codes"][t, b], rec["actions"][t, b])
+
+
+@pytest.mark.parametrize("stepping", ["action", "planner"])
+def test_bc_inputs_are_what_the_agent_reads_behind_the_expert(tiny, mind_agent, stepping):
     """bc.prepare on a whole expert path (level and window beyond its length: the window starts at
     the path's first action) gives the features and MIND states Agent.act computes from the frames
-    at the path's poses when the expert's actions drive it."""
+    at the path's poses when the expert's actions drive it (with either imagery stepping)."""
     ds = load_dataset(tiny)
-    agent = Agent(th.run_config("mind").agent)
+    cfg = th.run_config("mind").agent
+    agent = Agent(_planner_stepped(cfg) if stepping == "planner" else cfg)
     params = agent.init(jax.random.key(4))
     batch = StageData(ds, 2, 0).batch_at(0)
     L = int(ds.config.max_actions)
@@ -196,3 +213,42 @@ def _rows_agree(got, want, exact_share, atol=5e-3):
     exact = np.all(np.isclose(got, want, rtol=1e-5, atol=1e-5), axis=-1)
     assert exact.mean() >= exact_share, f"only {exact.sum()} of {exact.size} rows agree"
     np.testing.assert_allclose(got, want, rtol=0, atol=atol)
+
+
+def test_planner_stepped_imagery_trains_on_the_next_planner_steps_code(tiny):
+    """imagery.prepare with stepping="planner": each window steps at the planner steps of its
+    expert actions carried out from the window's start (the rule in words, NumPy), and the target of
+    each such step but the stop is the VAE code at the next one, read from frames rendered by hand."""
+    from mindjax.train import imagery
+
+    ds = load_dataset(tiny)
+    agent = Agent(_planner_stepped(th.run_config("mind").agent))
+    params = agent.init(jax.random.key(14))
+    batch = StageData(ds, 4, 0).batch_at(0)
+    L = int(ds.config.max_actions)
+    cam = CameraConfig(width=64, height=64)
+    cfg = dataclasses.replace(th.run_config("mind").imagery, window=12, cache=False)
+    ctx = StageContext(agent, cfg, cam, path_length=L)
+    d = jax.device_get(jax.jit(lambda p, b, k: imagery.prepare(ctx, p, None, b, k))(params, batch, jax.random.key(15)))
+    b = batch.questions
+    codes = np.asarray(jax.jit(lambda p, s, x: agent.code(p, render_poses(s, x, cam).rgb))(params, b.scene, b.poses))
+    acts, n = np.asarray(b.actions), np.asarray(b.action_mask).sum(1)
+    R = agent.config.navigator.max_repeats
+    checked = 0
+    for j in range(4):
+        start = int(np.argmin(np.abs(codes[j] - d.ms[0, j]).sum(-1)))  # where the window starts
+        np.testing.assert_allclose(d.ms[:, j], codes[j, np.minimum(start + np.arange(12), L)], atol=1e-4)
+        seq = acts[j, start:n[j]]
+        plan = expert_plan_reference(seq[:, None], R)[0][:, 0]
+        want_steps = np.zeros(12, bool)
+        want_steps[:min(12, len(seq))] = plan[:12]
+        np.testing.assert_array_equal(d.steps[:, j], want_steps)
+        for t in range(12):
+            later = np.flatnonzero(plan[t + 1:]) + t + 1 if t < len(plan) else []
+            has = bool(want_steps[t]) and len(later) > 0
+            assert bool(d.mask[t, j]) == has, (j, t)
+            if has:
+                assert later[0] - t <= R
+                np.testing.assert_allclose(d.targets[t, j], codes[j, start + later[0]], atol=1e-4)
+                checked += 1
+    assert checked >= 4

@@ -145,3 +145,17 @@ def test_fewshot(tmp_path):
     results["MIND"][400].append(None)
     p = plot_fewshot(str(tmp_path / "f.png"), results, "qa_acc_T10", ylabel="QA accuracy")
     assert iio.imread(p).ndim == 3
+
+
+def test_future_frames_at_the_next_planner_step():
+    """ahead=None: the frame at the first planner step after t among the n seen, white where none."""
+    real = _frames(0)  # T = 7 frames
+    planned = np.array([1, 0, 0, 1, 1, 0, 1], bool)
+    future = future_frames(real, None, T - 1, planned=planned)  # the step at T - 1 was not seen
+    for t, s in ((0, 3), (1, 3), (2, 3), (3, 4), (4, None), (5, None), (6, None)):
+        if s is None:
+            assert (future[t] == 1.0).all(), t
+        else:
+            np.testing.assert_array_equal(future[t], real[s])
+    with pytest.raises(ValueError, match="needs `planned`"):
+        future_frames(real, None, T)

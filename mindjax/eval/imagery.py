@@ -11,21 +11,26 @@ encoded by the VAE (posterior mean m_t). Then, against baselines that know nothi
 - `mean_frame_mse`: the same for one constant image, the train split's mean frame (over the
   poses of its first `questions` questions): a VAE that draws the mean image scores this;
 - `imagery_mse`: the MDN-RNN, stepped along the path from a zero carry on (m_t, a_t) as the
-  imagery stage trains it, predicts m_{t+k} (k = `ahead`); the decoded mixture mean against the
-  real frame at t + k;
+  imagery stage trains it, predicts the future code (with `ImageryConfig.stepping="action"`
+  m_{t+k}, k = `ahead`; with "planner", stepped at the expert's planner steps only, the code at
+  the next planner step, `mindjax.train.imagery`); the decoded mixture mean against the real
+  frame there;
 - `copy_mse`: decode(m_t), the present, against that same future frame ("nothing changes");
-- `imagery_nll`: the mixture's negative log-likelihood of the true m_{t+k}, per latent dimension
-  (the imagery stage's loss); `copy_nll`: that of a unit-variance Gaussian centred on m_t;
+- `imagery_nll`: the mixture's negative log-likelihood of the true future code, per latent
+  dimension (the imagery stage's loss); `copy_nll`: that of a unit-variance Gaussian centred on m_t;
 - `active_units`: latent dimensions whose posterior mean varies over the frames (variance > 0.01),
   out of `latent_dim`.
 
-Imagery figures average over the steps t with t + k within the path (t < n, t + k <= n).
+Imagery figures average over the steps t whose future lies within the path: t + k <= n, or, with
+planner stepping, the planner steps but the stop (`mean_ahead` is the mean number of actions
+between a step and its future).
 """
 
 from __future__ import annotations
 
 import functools
 import math
+from typing import Optional
 
 import jax
 import jax.numpy as jnp
@@ -52,9 +57,10 @@ def _encoder(agent, camera):
 
 @functools.lru_cache(maxsize=8)
 def _observe(agent):
-    def fn(params, ms, acts):
+    def fn(params, ms, acts, steps):
         im = agent.imagery
-        return im.observe(params["imagery"], im.initial_carry(ms.shape[1:2]), ms, acts)[1]
+        held = steps if agent.config.imagery.stepping == "planner" else None
+        return im.observe(params["imagery"], im.initial_carry(ms.shape[1:2]), ms, acts, held)[1]
 
     return jax.jit(fn)
 
@@ -98,9 +104,11 @@ def _first(split, k):
     return idx[:k] if k else idx
 
 
-def trained_ahead(run: str) -> int:
+def trained_ahead(run: str) -> Optional[int]:
     """k, the actions ahead the run's imagery model predicts: the `imagery.ahead` of the imagery
-    stage that trained it (in `run`, or in a run it took models from; the default if none says)."""
+    stage that trained it (in `run`, or in a run it took models from; the default if none says);
+    None where the model steps at planner steps (`imagery.stepping="planner"`: it predicts the next
+    planner step's code)."""
     import json
     import os
 
@@ -112,19 +120,50 @@ def trained_ahead(run: str) -> int:
         path = os.path.join(root, "config-imagery.json")
         if "imagery" in RunDir(root, {}, True).read_summary() and os.path.isfile(path):
             with open(path) as f:
-                return int(json.load(f)["config"]["ahead"])
+                saved = json.load(f)
+            if saved.get("agent", {}).get("imagery", {}).get("stepping", "action") == "planner":
+                return None
+            return int(saved["config"]["ahead"])
     return ImageryStageConfig().ahead
 
 
-def imagery_metrics(agent, params, dataset, split: str = "test", ahead: int = 5, questions: int = 100,
+def future_steps(actions, n, stepping: str, ahead: Optional[int], max_repeats: int):
+    """Where the imagery model steps and which step's code each step's prediction targets, along
+    time-major expert paths actions (L, Q) of n (Q,) actions: (steps (L, Q) bool, t (S,), j (S,),
+    target (S,)): the model moves on where `steps`; its prediction at step t of path j targets the
+    code of step target (t + k, or the next planner step)."""
+    from mindjax.models.navigator import expert_planner_steps
+    from mindjax.train.imagery import next_steps
+
+    L = actions.shape[0]
+    on_path = np.arange(L)[:, None] < n[None, :]
+    if stepping == "action":
+        t, j = np.nonzero(np.arange(L)[:, None] + ahead <= n[None, :])
+        return np.ones(actions.shape, bool), t, j, t + ahead
+    steps = np.asarray(expert_planner_steps(jnp.asarray(actions), max_repeats)) & on_path
+    nxt = np.asarray(next_steps(jnp.asarray(steps)))
+    t, j = np.nonzero(steps & (nxt < L))
+    return steps, t, j, nxt[t, j]
+
+
+def imagery_metrics(agent, params, dataset, split: str = "test", ahead: Optional[int] = None, questions: int = 100,
                     progress: bool = False) -> dict:
-    """The world model's figures (module docstring) over `questions` questions of `split` (0: all)."""
+    """The world model's figures (module docstring) over `questions` questions of `split` (0: all).
+    `ahead`: k, for a model with `imagery.stepping="action"` (None: the imagery stage's default);
+    a planner-stepped model predicts the next planner step and takes none."""
+    from mindjax.train.imagery import ImageryStageConfig
     from mindjax.train.loop import camera_for
 
     if not agent.config.uses_mind:
         raise ValueError(f"--imagery: the run's variant {agent.config.variant!r} has no world model (only mind has)")
-    if not isinstance(ahead, int) or ahead <= 0:
-        raise ValueError(f"ahead: must be a positive integer (got {ahead!r})")
+    stepping = agent.config.imagery.stepping
+    if stepping == "planner" and ahead is not None:
+        raise ValueError(f"ahead: the run's imagery model steps at planner steps (imagery.stepping='planner') and "
+                         f"predicts the code at the next one; ahead applies to stepping='action' only (got {ahead!r})")
+    if stepping == "action":
+        ahead = ImageryStageConfig().ahead if ahead is None else ahead
+        if isinstance(ahead, bool) or not isinstance(ahead, int) or ahead <= 0:
+            raise ValueError(f"ahead: must be a positive integer (got {ahead!r})")
     camera = camera_for(agent.config)
     test = dataset[split]
     qidx = _first(test, questions)
@@ -145,9 +184,9 @@ def imagery_metrics(agent, params, dataset, split: str = "test", ahead: int = 5,
     pos = off[:-1, None] + np.minimum(np.arange(L)[None], n[:, None])  # (Q, L) rows of mu, clamped
     ms = np.swapaxes(mu[pos], 0, 1)
     acts = np.swapaxes(q["actions"][qidx, :L].astype(np.int32), 0, 1)
-    mix = _observe(agent)(params, jnp.asarray(ms), jnp.asarray(acts))
-    t, j = np.nonzero((np.arange(L)[:, None] + ahead <= n[None, :]))  # steps whose target is on the path
-    now, future = off[j] + t, off[j] + t + ahead  # rows of the present and the target frame
+    steps, t, j, tt = future_steps(acts, n, stepping, ahead, agent.config.navigator.max_repeats)
+    mix = _observe(agent)(params, jnp.asarray(ms), jnp.asarray(acts), jnp.asarray(steps))
+    now, future = off[j] + t, off[j] + tt  # rows of the present and the target frame
     target = mu[future]
     picked = jax.tree.map(lambda x: x[t, j], mix)
     pred = np.asarray(mdn.mean(picked))
@@ -169,7 +208,9 @@ def imagery_metrics(agent, params, dataset, split: str = "test", ahead: int = 5,
         "split": split,
         "questions": int(len(qidx)),
         "frames": int(len(rgb)),
+        "stepping": stepping,
         "ahead": ahead,
+        "mean_ahead": float(np.mean(tt - t)) if n_steps else 0.0,
         "imagery_steps": n_steps,
         "latent_dim": int(D),
         "vae_recon_mse": mse(recon, rgb),
@@ -183,10 +224,18 @@ def imagery_metrics(agent, params, dataset, split: str = "test", ahead: int = 5,
     }
 
 
+def future_words(r: dict) -> str:
+    """What the prediction targets, in words: "5 actions ahead", or "at the next planner step (3.6
+    actions ahead on average)"."""
+    if r.get("stepping", "action") == "action":
+        return f"{r['ahead']} actions ahead"
+    return f"at the next planner step ({r['mean_ahead']:.1f} actions ahead on average)"
+
+
 def imagery_markdown(r: dict) -> str:
     rows = [
         ("VAE reconstruction MSE", r["vae_recon_mse"], "mean train frame", r["mean_frame_mse"]),
-        (f"imagined frame {r['ahead']} actions ahead, MSE", r["imagery_mse"], "present frame (copy)", r["copy_mse"]),
+        (f"imagined frame {future_words(r)}, MSE", r["imagery_mse"], "present frame (copy)", r["copy_mse"]),
         ("imagery NLL per latent dim", r["imagery_nll"], "unit Gaussian on the present code", r["copy_nll"]),
     ]
     out = ["| measure | model | baseline | baseline value | model / baseline |", "|---|---|---|---|---|"]

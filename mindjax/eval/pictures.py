@@ -63,13 +63,15 @@ def episode_pictures(run: str, question: int, out_dir: str, data: Optional[str] 
     files = {}
     ahead = None
     if agent.config.uses_mind:
-        # imagined[t]: the code k actions on, after (m_t, a_t); beneath it the frame really seen then
+        # imagined[t]: the code k actions on (or at the next planner step), after (m_t, a_t);
+        # beneath it the frame really seen then
         ahead = trained_ahead(run)
         imagined = np.asarray(agent.mental_image(rec["params"], jnp.asarray(tr.imagined[:n])))
         files["mental_images"] = mental_image_grid(os.path.join(out_dir, f"mental_images_q{question}.png"), real,
                                                    imagined, planned=tr.planned[:n],
-                                                   future=future_frames(real, ahead, n),
-                                                   row_labels=("real", "imagined", f"real t+{ahead}"))
+                                                   future=future_frames(real, ahead, n, planned=tr.planned[:n]),
+                                                   row_labels=("real", "imagined",
+                                                               "real next plan" if ahead is None else f"real t+{ahead}"))
     else:  # no imagination: the GIF's inset is the frame itself
         imagined = real
     files["gif"] = episode_gif_with_inset(os.path.join(out_dir, f"episode_q{question}.gif"), real, imagined,

@@ -5,10 +5,15 @@
 One LSTM layer (512 units) reads (m_t, one_hot(a_t)); a linear mixture-density
 head maps its output to, per latent dimension, `num_mixtures` (5) diagonal
 Gaussians: logits, means and scales. The model predicts the code of a *future*
-frame: the frame at the next planner step, k primitive actions ahead (k is the
-controller's repeat count, at most 5), not the next frame; the training pairs
-(m_t, a_t, m_{t+k}) are built by the trainer. The LSTM's hidden state h is what
-the MIND navigator reads (`hidden(carry)`).
+frame, not the next one; the training pairs are built by the trainer
+(mindjax.train.imagery). `ImageryConfig.stepping` says which future and when the
+model steps:
+- "action" (the default): it steps at every primitive action and predicts the code
+  `imagery.ahead` (k, 5) actions on, m_{t+k};
+- "planner" (the paper's): it steps at the planner's steps only (its carry is held
+  over the controller's repeats: `observe(..., steps=)`) and predicts the code at
+  the next planner step, 1 to `max_repeats` (5) actions on.
+The LSTM's hidden state h is what the MIND navigator reads (`hidden(carry)`).
 
 Numerical stability, as the paper insists:
 - the mixture log-likelihood uses log-softmax and log-sum-exp over components;
@@ -37,6 +42,7 @@ from mindjax import checks
 from mindjax.models import _common as C
 
 _LOG_SQRT_2PI = 0.5 * float(jnp.log(2 * jnp.pi))
+STEPPINGS = ("action", "planner")  # ImageryConfig.stepping
 
 
 @dataclasses.dataclass(frozen=True)
@@ -46,10 +52,12 @@ class ImageryConfig:
     num_mixtures: int = 5  # Gaussians per latent dimension
     num_actions: int = 4  # forward, turn left, turn right, stop
     min_scale: float = 1e-6  # added to ELU(x) + 1
+    stepping: str = "action"  # "action": every primitive action, k ahead; "planner": planner steps (the paper's)
 
     def __post_init__(self):
         checks.positive_int(self, "latent_dim", "hidden", "num_mixtures", "num_actions")
         checks.number(self, "min_scale")
+        checks.one_of(self, "stepping", STEPPINGS)
 
 
 @flax.struct.dataclass
@@ -164,20 +172,27 @@ class ImageryModel(C.PureModel):
         carry, raw = self.module.apply({"params": params}, carry, jnp.asarray(m_t, jnp.float32), jnp.asarray(a_t, jnp.int32))
         return carry, mixture_from_raw(raw, c.latent_dim, c.num_mixtures, c.min_scale)
 
-    def observe(self, params, carry, ms, actions):
+    def observe(self, params, carry, ms, actions, steps=None):
         """Scan `step` over time-major sequences ms (T, ..., latent_dim), actions (T, ...):
-        (final carry, Mixture with fields (T, ..., latent_dim, num_mixtures))."""
+        (final carry, Mixture with fields (T, ..., latent_dim, num_mixtures)). With `steps`
+        (T, ...) bool, the carry moves on only where it is True (the planner's steps, for
+        `stepping="planner"`) and is held elsewhere; the mixture is computed at every step."""
+        if steps is None:
+            return jax.lax.scan(lambda carry, x: self.step(params, carry, *x), carry, (ms, actions))
 
         def body(carry, x):
-            return self.step(params, carry, *x)
+            m, a, s = x
+            new, mix = self.step(params, carry, m, a)
+            return C.where_tree(s, new, carry), mix
 
-        return jax.lax.scan(body, carry, (ms, actions))
+        return jax.lax.scan(body, carry, (ms, actions, jnp.asarray(steps, bool)))
 
-    def loss(self, params, ms, actions, targets, mask=None):
+    def loss(self, params, ms, actions, targets, mask=None, steps=None):
         """Mean negative log-likelihood per latent dimension of `targets` (T, B, latent_dim) given
-        (ms, actions) from a zero carry; `mask` (T, B) weights the steps (padding = False)."""
+        (ms, actions) from a zero carry; `mask` (T, B) weights the steps (padding = False); `steps`
+        as in `observe`."""
         carry = self.initial_carry(ms.shape[1:-1])
-        _, mix = self.observe(params, carry, ms, actions)
+        _, mix = self.observe(params, carry, ms, actions, steps)
         nll = -log_prob(mix, targets) / self.config.latent_dim
         if mask is None:
             return jnp.mean(nll)

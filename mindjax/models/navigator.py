@@ -135,6 +135,36 @@ def must_plan(carry: PolicyCarry, max_repeats: int) -> jax.Array:
     return (~carry.started) | (carry.action == STOP) | (carry.repeats >= max_repeats)
 
 
+def teacher_plan(carry: PolicyCarry, action, forced, planned=None) -> jax.Array:
+    """Where a teacher-forced step's planner chose `action` (...,): where it must (`forced`), and
+    else where `planned` says (a recorded rollout's), or, without it, the expert's rule: where the
+    action changes (the controller continues where it repeats)."""
+    return forced | ((action != carry.action) if planned is None else jnp.asarray(planned, bool))
+
+
+def _advance(carry: PolicyCarry, plan, action, planner) -> PolicyCarry:
+    """The bookkeeping after one primitive step that carried out `action` (planner chose it where `plan`)."""
+    return PolicyCarry(planner=planner, action=action,
+                       repeats=jnp.where(plan, 1, carry.repeats + 1).astype(jnp.int32),
+                       started=jnp.ones_like(carry.started))
+
+
+def expert_planner_steps(actions, max_repeats: int) -> jax.Array:
+    """(T, ...) bool: the planner steps of an action sequence (T, ...) carried out from an episode's
+    start by `policy_step`'s teacher-forced rule (`teacher_plan` without `planned`): the first step,
+    every change of action, and every `max_repeats`-th repeat. No parameters are needed."""
+    actions = jnp.asarray(actions, jnp.int32)
+    b = actions.shape[1:]
+    carry0 = PolicyCarry(planner=(), action=jnp.full(b, STOP, jnp.int32), repeats=jnp.zeros(b, jnp.int32),
+                         started=jnp.zeros(b, bool))
+
+    def body(carry, a):
+        plan = teacher_plan(carry, a, must_plan(carry, max_repeats))
+        return _advance(carry, plan, a, ()), plan
+
+    return jax.lax.scan(body, carry0, actions)[1]
+
+
 @dataclasses.dataclass(frozen=True)
 class Navigator(C.PureModel):
     """Planner + controller as pure functions over an explicit parameter pytree."""
@@ -203,9 +233,9 @@ class Navigator(C.PureModel):
 
         Teacher-forced, the same step takes a given `action` (...,) int instead (key may be None):
         `planned` (..., bool) says where the planner chose it (a recorded rollout's
-        `PolicyOutput.planned`); without it, the expert's rule `must_plan(carry) | (action !=
-        carry.action)` decides: the planner chooses where it must or where the action changes, the
-        controller continues where the action repeats. The outputs (logits, values, log-probs of
+        `PolicyOutput.planned`); without it, the expert's rule (`teacher_plan`) decides: the
+        planner chooses where it must or where the action changes, the controller continues where
+        the action repeats (`expert_planner_steps` gives those steps without the networks). The outputs (logits, values, log-probs of
         the decisions taken) are then those of the given decisions: one rule serves rollouts,
         behaviour cloning and the actor-critic losses (`mindjax.train.agent.Agent.replay`)."""
         self._check("Navigator.policy_step", image, question, mind)
@@ -222,7 +252,7 @@ class Navigator(C.PureModel):
             chosen = jnp.argmax(logits, -1) if greedy else jax.random.categorical(k_plan, logits)
         else:
             chosen = jnp.asarray(action, jnp.int32)
-            plan = forced | ((chosen != carry.action) if planned is None else jnp.asarray(planned, bool))
+            plan = teacher_plan(carry, chosen, forced, planned)
             cont = ~plan
         action = jnp.where(plan, chosen, carry.action).astype(jnp.int32)
 
@@ -231,12 +261,7 @@ class Navigator(C.PureModel):
         planner_lp = jnp.where(plan, jnp.take_along_axis(logp, action[..., None], -1)[..., 0], 0.0)
         ctrl_lp = jnp.where(forced, 0.0, jnp.take_along_axis(ctrl_logp, cont.astype(jnp.int32)[..., None], -1)[..., 0])
 
-        new_carry = PolicyCarry(
-            planner=C.where_tree(plan, new_planner, carry.planner),
-            action=action,
-            repeats=jnp.where(plan, 1, carry.repeats + 1).astype(jnp.int32),
-            started=jnp.ones_like(carry.started),
-        )
+        new_carry = _advance(carry, plan, action, C.where_tree(plan, new_planner, carry.planner))
         out = PolicyOutput(action=action, planned=plan, forced=forced, planner_logits=logits, value=value,
                            planner_log_prob=planner_lp, controller_logits=ctrl_logits, controller_continue=cont,
                            controller_log_prob=ctrl_lp)

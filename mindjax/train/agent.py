@@ -14,9 +14,12 @@ Variants share this one code path:
 
 At each primitive step the agent encodes the frame (perception features, and in MIND mode the
 VAE code m_t), takes a policy step (planner/controller), then steps the imagery model with
-(m_t, a_t): its mixture over m_{t+k} is the imagined consequence of the chosen action, whose
-mean, decoded by the VAE, is the mental image M_t. The planner at step t reads h_t, the imagery
-state before (m_t, a_t). The last `QAConfig.num_frames` frame features are kept in a buffer for
+(m_t, a_t): its mixture over the future code is the imagined consequence of the chosen action,
+whose mean, decoded by the VAE, is the mental image M_t. The planner at step t reads h_t, the
+imagery state before (m_t, a_t). With `imagery.stepping="planner"` (the paper's) the imagery state
+moves on at the planner's steps only, so the future is the next planner step's code and the
+controller's repeats leave h as it was; with "action" it moves on at every step and the future is
+the code k actions on (mindjax.models.imagery). The last `QAConfig.num_frames` frame features are kept in a buffer for
 the answerer (only frames the agent itself saw).
 
 `replay` recomputes the navigator's outputs along a recorded (or expert) action sequence with
@@ -39,7 +42,8 @@ from mindjax.models import (
     QAModel, QuestionConfig, QuestionEncoder, VAEConfig, with_mental_image,
 )
 from mindjax.models import imagery as imagery_lib
-from mindjax.models.navigator import PolicyCarry, PolicyOutput
+from mindjax.models._common import where_tree
+from mindjax.models.navigator import PolicyCarry, PolicyOutput, expert_planner_steps
 
 VARIANTS = ("pacman", "mind", "blindfold")
 SIZES = ("paper", "small")  # AgentConfig.create's model sizes
@@ -212,6 +216,8 @@ class Agent:
         a = pout.action
         if c.uses_mind:
             icarry, mix = self.imagery.step(params["imagery"], carry.imagery, code, a)
+            if c.imagery.stepping == "planner":  # held over the controller's repeats
+                icarry = where_tree(pout.planned, icarry, carry.imagery)
             imagined = imagery_lib.mean(mix)
         else:
             icarry, imagined = carry.imagery, jnp.zeros_like(code)
@@ -233,6 +239,25 @@ class Agent:
         frames, mask = with_mental_image(frames, frame_mask, feat)
         return self.qa.answer(params["qa"], frames, mask, tokens, token_mask)
 
+    def imagery_states(self, params, codes, actions, planned=None):
+        """The imagery hidden state the planner reads at each step of a sequence from an episode's
+        start, as `act` teacher-forced with these actions gives it: h_t after (m_0, a_0) ..
+        (m_{t-1}, a_{t-1}) (zeros at t = 0); with `imagery.stepping="planner"`, after those pairs only
+        that lie at the planner's steps: `planned` (T, B) bool (a recorded rollout's), or, without it,
+        the expert's rule (`expert_planner_steps`). codes (T, B, D), actions (T, B) -> (T, B, H)."""
+        im, c = self.imagery, self.config
+        if c.imagery.stepping == "action":
+            steps = jnp.ones(actions.shape, bool)
+        else:
+            steps = expert_planner_steps(actions, c.navigator.max_repeats) if planned is None else planned
+
+        def body(carry, x):
+            m, a, s = x
+            new, _ = im.step(params["imagery"], carry, m, a)
+            return where_tree(s, new, carry), im.hidden(carry)
+
+        return jax.lax.scan(body, im.initial_carry(actions.shape[1:]), (codes, actions, steps))[1]
+
     # ------------------------------------------------------------------ replay (losses)
     def replay(self, nav_params, question_enc, features, minds, actions, planned=None) -> PolicyOutput:
         """The navigator's outputs (T, ...) along a fixed action sequence, with gradients: a scan of
@@ -253,16 +278,3 @@ class Agent:
                                    action=a, planned=None if planned is None else plan)
 
         return jax.lax.scan(body, nav.initial_carry(actions.shape[1:]), (features, minds, actions, plans), length=T)[1]
-
-
-def imagery_states(imagery: ImageryModel, params, codes, actions):
-    """The imagery hidden state the planner reads at each step of a sequence: h_t after
-    (m_0, a_0) .. (m_{t-1}, a_{t-1}) (zeros at t = 0). codes (T, B, D), actions (T, B) -> (T, B, H)."""
-
-    def body(carry, x):
-        h = imagery.hidden(carry)
-        carry, _ = imagery.step(params, carry, *x)
-        return carry, h
-
-    _, hs = jax.lax.scan(body, imagery.initial_carry(actions.shape[1:]), (codes, actions))
-    return hs

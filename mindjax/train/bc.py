@@ -43,7 +43,6 @@ import jax.numpy as jnp
 
 from mindjax import checks
 from mindjax.actions import STOP
-from mindjax.train.agent import imagery_states
 from mindjax.train.cache import path_poses
 from mindjax.train.stage import Stage, StageConfig, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
 
@@ -133,7 +132,7 @@ def prepare(ctx, params, extra, batch, key):
         frames = frames_at(ctx, STAGE, params, batch, start, W)
     actions, mask, feats = tm(actions), tm(mask), tm(frames["feats"])
     if agent.config.uses_mind:
-        minds = imagery_states(agent.imagery, params["imagery"], tm(frames["codes"]), actions)
+        minds = agent.imagery_states(params, tm(frames["codes"]), actions)
     else:
         minds = jnp.zeros(actions.shape + (agent.config.imagery.hidden,), jnp.float32)
     return Data(feats=feats, minds=minds, actions=actions, mask=mask, tokens=b.tokens, token_mask=b.token_mask)

@@ -8,6 +8,7 @@ separate bands that never overlap a frame.
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import Optional
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -101,11 +102,21 @@ def mental_image_grid(path: str, real, imagined, planned=None, titles=None, scal
     return path
 
 
-def future_frames(frames, ahead: int, n: int) -> np.ndarray:
-    """(T, H, W, 3): out[t] = frames[t + ahead] where t + ahead < n (the frames seen), else white."""
+def future_frames(frames, ahead: Optional[int], n: int, planned=None) -> np.ndarray:
+    """(T, H, W, 3): out[t] = frames[t + ahead] where t + ahead < n (the frames seen), else white.
+    With ahead None, the frame at the next planner step: out[t] = frames[s] for the first s > t
+    with planned[s] (planned (T,) bool, a planner-stepped imagery model's target), s < n."""
     frames = np.asarray(frames)
     out = np.ones_like(frames) if frames.dtype.kind == "f" else np.full_like(frames, 255)
-    if ahead < n:
+    if ahead is None:
+        if planned is None:
+            raise ValueError("future_frames: ahead=None needs `planned`, the planner steps")
+        plans = np.flatnonzero(np.asarray(planned, bool)[:n])
+        for t in range(min(n, len(frames))):
+            later = plans[plans > t]
+            if len(later):
+                out[t] = frames[later[0]]
+    elif ahead < n:
         out[:n - ahead] = frames[ahead:n]
     return out
 
