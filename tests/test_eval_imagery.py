@@ -164,3 +164,22 @@ def test_planner_stepped_figures_target_the_next_planner_step(world):
     np.testing.assert_allclose(r["imagery_nll"], float(want), rtol=1e-4)
     with pytest.raises(ValueError, match="stepping='planner'"):
         imagery_metrics(planner, params, ds, ahead=5, questions=1)
+
+
+def test_the_runs_stepping_decides_the_default_future(mind_run, tmp_path):
+    """`trained_ahead` (the CLI's and the pictures' default) is the imagery stage's k for a per-action
+    model and None for a planner-stepped one (read from the run's agent config); a per-action
+    checkpoint loaded as planner-stepped is refused naming the field."""
+    from mindjax.eval.imagery import trained_ahead
+
+    run = _copy(mind_run, tmp_path)
+    assert trained_ahead(run) == 5
+    path = os.path.join(run, "config.json")
+    with open(path) as f:
+        cfg = json.load(f)
+    cfg["agent"]["imagery"]["stepping"] = "planner"
+    with open(path, "w") as f:
+        json.dump(cfg, f)
+    assert trained_ahead(run) is None
+    with pytest.raises(ValueError, match=r"agent\.imagery\.stepping"):
+        load_agent(run, models=("vae", "imagery"))

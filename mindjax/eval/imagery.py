@@ -119,11 +119,11 @@ def trained_ahead(run: str) -> Optional[int]:
     for root in run_roots([run]):
         path = os.path.join(root, "config-imagery.json")
         if "imagery" in RunDir(root, {}, True).read_summary() and os.path.isfile(path):
+            with open(os.path.join(root, "config.json")) as f:  # the agent the stage trained
+                if json.load(f)["agent"]["imagery"].get("stepping", "action") == "planner":
+                    return None
             with open(path) as f:
-                saved = json.load(f)
-            if saved.get("agent", {}).get("imagery", {}).get("stepping", "action") == "planner":
-                return None
-            return int(saved["config"]["ahead"])
+                return int(json.load(f)["config"]["ahead"])
     return ImageryStageConfig().ahead
 
 
