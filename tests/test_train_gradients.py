@@ -22,12 +22,21 @@ def _path(p):
 
 @pytest.mark.parametrize("stage", STAGES)
 def test_every_trained_parameter_gets_a_gradient(tiny, mind_run, tmp_path, stage):
+    _check_every_leaf_moves(tiny, mind_run, tmp_path, stage, {})
+
+
+def test_every_imagery_parameter_gets_a_gradient_with_planner_stepping(tiny, mind_run, tmp_path):
+    # the paper's stepping: the loss reads the planner steps only, with the carry held between them
+    _check_every_leaf_moves(tiny, mind_run, tmp_path, "imagery", {"agent.imagery.stepping": "planner"})
+
+
+def _check_every_leaf_moves(tiny, mind_run, tmp_path, stage, extra):
     # the stage's own jitted update, as run_stage builds it (the program the fixture run and other
     # tests compiled), in a fresh run taking its frozen models (and a2c / reinforce their start)
     # from the fixture run; frames rendered, not cached (no cache to build for one batch). Its
     # first Adam step moves a parameter exactly where the gradient is not zero (the moments are that
     # gradient alone: lr * g / (|g| + eps), then clipped by the global norm, which scales all alike)
-    cfg = th.run_config("mind", **{f"{stage}.cache": False})
+    cfg = th.run_config("mind", **{f"{stage}.cache": False, **extra})
     with build_stage(stage, tiny, str(tmp_path / "run"), cfg, init_from=mind_run) as built:
         st, state, dp = built.stage, built.state, built.dp
         assert int(state.step) == 0
