@@ -235,9 +235,10 @@ class Navigator(C.PureModel):
         `planned` (..., bool) says where the planner chose it (a recorded rollout's
         `PolicyOutput.planned`); without it, the expert's rule (`teacher_plan`) decides: the
         planner chooses where it must or where the action changes, the controller continues where
-        the action repeats (`expert_planner_steps` gives those steps without the networks). The outputs (logits, values, log-probs of
-        the decisions taken) are then those of the given decisions: one rule serves rollouts,
-        behaviour cloning and the actor-critic losses (`mindjax.train.agent.Agent.replay`)."""
+        the action repeats (`expert_planner_steps` gives those steps without the networks). The
+        outputs (logits, values, log-probs of the decisions taken) are then those of the given
+        decisions: one rule serves rollouts, behaviour cloning and the actor-critic losses
+        (`mindjax.train.agent.Agent.replay`)."""
         self._check("Navigator.policy_step", image, question, mind)
         c = self.config
         forced = must_plan(carry, c.max_repeats)

@@ -19,8 +19,8 @@ whose mean, decoded by the VAE, is the mental image M_t. The planner at step t r
 imagery state before (m_t, a_t). With `imagery.stepping="planner"` (the paper's) the imagery state
 moves on at the planner's steps only, so the future is the next planner step's code and the
 controller's repeats leave h as it was; with "action" it moves on at every step and the future is
-the code k actions on (mindjax.models.imagery). The last `QAConfig.num_frames` frame features are kept in a buffer for
-the answerer (only frames the agent itself saw).
+the code k actions on (mindjax.models.imagery). The last `QAConfig.num_frames` frame features are
+kept in a buffer for the answerer (only frames the agent itself saw).
 
 `replay` recomputes the navigator's outputs along a recorded (or expert) action sequence with
 gradients, by the same teacher-forced step that `act` takes when an `action` drives it:
