@@ -112,10 +112,10 @@ def future_frames(frames, ahead: Optional[int], n: int, planned=None) -> np.ndar
         if planned is None:
             raise ValueError("future_frames: ahead=None needs `planned`, the planner steps")
         plans = np.flatnonzero(np.asarray(planned, bool)[:n])
-        for t in range(min(n, len(frames))):
-            later = plans[plans > t]
-            if len(later):
-                out[t] = frames[later[0]]
+        t = np.arange(min(n, len(frames)))
+        i = np.searchsorted(plans, t, side="right")  # the first planner step after t, if any
+        has = i < len(plans)
+        out[t[has]] = frames[plans[i[has]]]
     elif ahead < n:
         out[:n - ahead] = frames[ahead:n]
     return out
