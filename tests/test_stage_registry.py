@@ -38,14 +38,14 @@ def test_train_config_has_one_section_per_registered_stage():
 def test_what_is_derived_from_the_declarations():
     # which stage's parameters stand for a model: the stages training it, a fine-tuning one first
     assert registry.PRODUCERS == {"perception": ("perception",), "vae": ("vae",), "imagery": ("imagery",),
-                                  "qa": ("qa",), "navigator": ("a2c", "reinforce", "bc"),
-                                  "question": ("a2c", "reinforce", "bc")}
+                                  "qa": ("qa",), "navigator": ("a2c", "reinforce", "dagger", "bc"),
+                                  "question": ("a2c", "reinforce", "dagger", "bc")}
     for m, producers in registry.PRODUCERS.items():
         assert all(m in registry.STAGE_DEFS[s].trains for s in producers)
     assert set(registry.PRODUCERS) == set(MODEL_NAMES)
-    assert registry.NAV_STAGES == ("a2c", "reinforce", "bc")
+    assert registry.NAV_STAGES == ("a2c", "reinforce", "dagger", "bc")
     assert registry.PRETRAIN_STAGES == ("perception", "vae", "imagery", "qa")
-    assert registry.FINETUNE_STAGES == ("a2c", "reinforce")
+    assert registry.FINETUNE_STAGES == ("a2c", "reinforce", "dagger")
     # one property says which models a variant has; a stage reads those of them it needs
     for variant, models in VARIANT_MODELS.items():
         assert AgentConfig.create(variant, size="small").models == models
@@ -149,7 +149,7 @@ def test_a_new_stage_is_its_own_file_plus_one_line(tiny, tmp_path):
     (root / "mindjax" / "train" / "toy.py").write_text(TOY)
     reg = root / "mindjax" / "train" / "registry.py"
     text = reg.read_text()
-    old = 'MODULES = ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")'
+    old = 'MODULES = ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce", "dagger")'
     assert old in text
     reg.write_text(text.replace(old, old[:-1] + ', "toy")'))
     # what the contributor touched: the new file, and one line of one other file

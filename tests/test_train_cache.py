@@ -39,7 +39,7 @@ def _build(parts, directory, builds):
 
     cache_lib._build = counting
     try:
-        return cache_lib.build_cache(stage, ctx, frozen, data, directory=str(directory))
+        return cache_lib.build_cache(stage, ctx, frozen, data, directory=None if directory is None else str(directory))
     finally:
         cache_lib._build = real
 
@@ -109,3 +109,35 @@ def test_a_damaged_or_foreign_file_is_refused_by_name_and_rebuilt(qa_parts, tmp_
     n = len(builds)
     _same(good, _build(qa_parts, tmp_path, builds))
     assert len(builds) == n
+
+
+def test_dagger_reads_the_cache_bc_built_in_the_process(tiny, mind_run):
+    """The in-memory cache is keyed by what its rows are a function of: dagger (bc's poses and frame
+    function) gets the cache bc built, unchanged when a model the frames do not read (the answerer)
+    changes, and rebuilt when one they read (the perception CNN) does."""
+    cfg = th.run_config("mind")
+    camera = loop.camera_for(cfg.agent)
+    ds = load_dataset(tiny)
+    data = loop.StageData(ds, 4, 0, split="val")
+    parts = {}
+    for name in ("bc", "dagger"):
+        stage = loop.STAGE_DEFS[name]
+        ctx = loop.StageContext(loop.Agent(cfg.agent), cfg.stage(name), camera, path_length=int(ds.config.max_actions))
+        parts[name] = (stage, ctx, loop.frozen_params(stage, cfg, camera, mind_run, None))
+    assert "qa" in parts["dagger"][2] and "qa" not in parts["bc"][2]
+    builds = []
+    first = _build((*parts["bc"], data), None, builds)
+    real = cache_lib._build
+    cache_lib._build = lambda *a, **k: (builds.append(1), real(*a, **k))[1]
+    try:
+        stage, ctx, frozen = parts["dagger"]
+        assert cache_lib.build_cache(stage, ctx, frozen, data) is first
+        other_qa = {**frozen, "qa": jax.tree.map(lambda x: x + 1.0, frozen["qa"])}
+        assert cache_lib.build_cache(stage, ctx, other_qa, data) is first
+        assert len(builds) == 1
+        other_cnn = {**frozen, "perception": jax.tree.map(lambda x: x * 1.01, frozen["perception"])}
+        assert cache_lib.build_cache(stage, ctx, other_cnn, data) is not first
+        assert len(builds) == 2
+    finally:
+        cache_lib._build = real
+        cache_lib._BUILT.clear()

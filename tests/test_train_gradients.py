@@ -11,9 +11,9 @@ import train_helpers as th
 from mindjax.train.loop import build_stage
 from mindjax.train.registry import STAGES
 
-# Heads a stage leaves to another on purpose: behaviour cloning and REINFORCE (whose baseline is a
-# moving average) never read the critic; a2c trains it.
-NOT_TRAINED_BY = {"bc": ("navigator/value",), "reinforce": ("navigator/value",)}
+# Heads a stage leaves to another on purpose: behaviour cloning, DAgger and REINFORCE (whose baseline
+# is a moving average) never read the critic; a2c trains it.
+NOT_TRAINED_BY = {"bc": ("navigator/value",), "dagger": ("navigator/value",), "reinforce": ("navigator/value",)}
 
 
 def _path(p):

@@ -13,15 +13,18 @@ from mindjax.train.config import load_config
 from mindjax.train.registry import STAGES
 
 # the small agent and short windows / rollouts every training test uses
-SMALL = {"agent.size": "small", "bc.window": 12, "a2c.max_actions": 12, "reinforce.max_actions": 12}
+SMALL = {"agent.size": "small", "bc.window": 12, "a2c.max_actions": 12, "reinforce.max_actions": 12,
+         "dagger.max_actions": 12, "dagger.window": 12}
 
 # the fixture run (`mind_run` in conftest): every stage once, in order, logged at every update.
 # The stages whose held-out quality the suite checks train long enough to show it
 # (tests/test_learning.py): qa, bc and imagery on frozen inputs computed once (mindjax.train.cache,
 # FIXTURE_CACHE), so that their updates cost little; the vae renders its frames (one per question
 # per update).
-RUN_STEPS = {"perception": 40, "vae": 300, "imagery": 200, "qa": 400, "bc": 200, "a2c": 6, "reinforce": 6}
-RUN_LR = {"perception": 3e-3, "vae": 1e-3, "imagery": 3e-3, "qa": 3e-3, "bc": 3e-3, "a2c": 1e-3, "reinforce": 1e-3}
+RUN_STEPS = {"perception": 40, "vae": 300, "imagery": 200, "qa": 400, "bc": 200, "a2c": 6, "reinforce": 6,
+             "dagger": 6}
+RUN_LR = {"perception": 3e-3, "vae": 1e-3, "imagery": 3e-3, "qa": 3e-3, "bc": 3e-3, "a2c": 1e-3, "reinforce": 1e-3,
+          "dagger": 1e-3}
 RUN_BATCH = {"qa": 16, "vae": 16, "imagery": 16, "bc": 16}  # 4 frames or paths an update are too noisy to learn from
 # the fixture's bc imitates whole expert paths: its first level lies beyond every path of the dataset
 WHOLE_PATHS = 1000
@@ -41,6 +44,7 @@ def run_overrides(**extra):
     # other tests train bc and imagery for a few updates: those read far fewer frames than a cache
     # of every path pose costs to build, so they render (tests/test_train_qa.py checks cached = rendered)
     ov["bc.cache"] = False
+    ov["dagger.cache"] = False
     ov["imagery.cache"] = False
     # the plain beta-VAE: the learning tests' thresholds were measured with it (the free bits
     # themselves: tests/test_models_vae.py)

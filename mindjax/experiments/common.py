@@ -52,13 +52,13 @@ BUDGETS = {
                     # RL as the test suite's fixture run trains it (tests/train_helpers.py), so that the
                     # smoke tests' MIND a2c is the program that run compiled (JAX's persistent cache)
                     {"a2c.max_actions": 12, "reinforce.max_actions": 12, "a2c.lr": 1e-3, "reinforce.lr": 1e-3,
-                     "bc.window": 8,
+                     "bc.window": 8, "dagger.max_actions": 12, "dagger.window": 8, "dagger.lr": 1e-3,
                      **{f"{s}.batch_size": 4 for s in STAGES},
                      # every update's metrics in metrics.jsonl (the suite reads them)
                      **{f"{s}.log_every": 1 for s in STAGES},
                      "imagery.window": 8,
                      # two updates read far fewer frames than the split's paths hold: render them instead
-                     "bc.cache": False, "imagery.cache": False},
+                     "bc.cache": False, "imagery.cache": False, "dagger.cache": False},
                     eval_max_actions=10, eval_limit=4, eval_batch=4, fewshot_sizes=(8, 16)),
     # the default: table1 took 37 minutes on a 2-core CPU (2026-12-18, the dataset aside; 66 with
     # 40-action RL episodes and 600 vae updates). The vae trains 5,000 updates (3 to 7 minutes): after 600 its
@@ -72,17 +72,19 @@ BUDGETS = {
     # fell behind bc at T-30 (3.26 / 3.38 against 3.19 / 3.21 m, PACMAN / MIND); at 0.05 it beats bc
     # at T-30 (2.94 / 2.96) and PACMAN at T-50 (6.21 against 6.52; MIND 6.42 against 6.39), 3 seeds
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
-                  {"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150},
+                  {"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150,
+                   "dagger": 200},
                   {"vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.master_accuracy": 0.8, "bc.level_patience": 3,
                    "a2c.max_actions": 60, "reinforce.max_actions": 60, "a2c.batch_size": 16,
-                   "reinforce.batch_size": 16, "a2c.value_coef": 0.05},
+                   "reinforce.batch_size": 16, "a2c.value_coef": 0.05,
+                   "dagger.max_actions": 60, "dagger.batch_size": 16},
                   eval_max_actions=100, eval_limit=100, eval_batch=16, fewshot_sizes=(50, 100, 200, 400)),
     # the paper's scale: its preset, its model sizes, long schedules (accelerators)
     "full": Budget("full", "paper", "paper", (0, 1, 2),
                    {"perception": 20000, "vae": 20000, "imagery": 20000, "qa": 10000, "bc": 20000, "a2c": 20000,
-                    "reinforce": 20000},
+                    "reinforce": 20000, "dagger": 5000},
                    {"bc.window": 100, "a2c.max_actions": 100, "reinforce.max_actions": 100, "bc.batch_size": 20,
-                    "a2c.batch_size": 20},
+                    "a2c.batch_size": 20, "dagger.max_actions": 100, "dagger.window": 100, "dagger.batch_size": 20},
                    eval_max_actions=100, eval_limit=None, eval_batch=32, fewshot_sizes=(50, 100, 200, 400)),
 }
 

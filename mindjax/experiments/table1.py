@@ -2,13 +2,15 @@
 the test split, mean ± std over seeds, for
 
     Blindfold              question-only answerer (bag of words), blind navigator (BC)
-    PACMAN (BC)            PACMAN (BC+REINFORCE)    PACMAN (BC+A2C)
-    MIND (BC)              MIND (BC+A2C)
+    PACMAN (BC)            PACMAN (BC+DAgger)   PACMAN (BC+REINFORCE)    PACMAN (BC+A2C)
+    MIND (BC)              MIND (BC+DAgger)     MIND (BC+A2C)
     forward-only, random   scripted navigators with MIND's answerer (Wijmans et al. 2019)
     oracle navigation      the expert walks, MIND's pretrained answerer answers: the ceiling
 
 One shared pretraining run (perception, VAE, imagery model, QA, seed 0) feeds every navigator;
-navigators are trained per seed."""
+navigators are trained per seed. DAgger (imitation on the navigator's own rollouts, relabelled by
+the corrective walker: `mindjax.train.dagger`) is not in the paper; its rows show what imitation
+reaches once it sees the states its own errors lead to. The RL rows start from bc, as the paper's."""
 
 from __future__ import annotations
 
@@ -25,19 +27,22 @@ LEVELS_CLAIMED = ("T-10", "T-30")
 def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None) -> dict:
     exp = Experiment(out, budget(budget_name), data, quiet, workers, pretrain)
     exp.pretrain()
-    rows = {k: [] for k in ("Blindfold", "PACMAN (BC)", "PACMAN (BC+REINFORCE)", "PACMAN (BC+A2C)", "MIND (BC)",
-                            "MIND (BC+A2C)", "forward-only", "random", "oracle navigation (expert + QA)")}
+    rows = {k: [] for k in ("Blindfold", "PACMAN (BC)", "PACMAN (BC+DAgger)", "PACMAN (BC+REINFORCE)",
+                            "PACMAN (BC+A2C)", "MIND (BC)", "MIND (BC+DAgger)", "MIND (BC+A2C)", "forward-only",
+                            "random", "oracle navigation (expert + QA)")}
     # the ceiling: the shared pretraining's answerer behind the dataset's expert (no navigator trained)
     rows["oracle navigation (expert + QA)"].append(exp.evaluate("pretrain", driver="expert"))
     for seed in exp.budget.seeds:
         blind = exp.train(f"blindfold-s{seed}", "blindfold", ("qa", "bc"), seed)
-        pac = exp.train(f"pacman-s{seed}", "pacman", ("bc", "reinforce", "a2c"), seed)
-        mind = exp.train(f"mind-s{seed}", "mind", ("bc", "a2c"), seed)
+        pac = exp.train(f"pacman-s{seed}", "pacman", ("bc", "dagger", "reinforce", "a2c"), seed)
+        mind = exp.train(f"mind-s{seed}", "mind", ("bc", "dagger", "a2c"), seed)
         rows["Blindfold"].append(exp.evaluate(os.path.basename(blind), "bc", seed=seed))
         rows["PACMAN (BC)"].append(exp.evaluate(os.path.basename(pac), "bc", seed=seed))
+        rows["PACMAN (BC+DAgger)"].append(exp.evaluate(os.path.basename(pac), "dagger", seed=seed))
         rows["PACMAN (BC+REINFORCE)"].append(exp.evaluate(os.path.basename(pac), "reinforce", seed=seed))
         rows["PACMAN (BC+A2C)"].append(exp.evaluate(os.path.basename(pac), "a2c", seed=seed))
         rows["MIND (BC)"].append(exp.evaluate(os.path.basename(mind), "bc", seed=seed))
+        rows["MIND (BC+DAgger)"].append(exp.evaluate(os.path.basename(mind), "dagger", seed=seed))
         rows["MIND (BC+A2C)"].append(exp.evaluate(os.path.basename(mind), "a2c", seed=seed))
         rows["forward-only"].append(exp.evaluate(os.path.basename(mind), "bc", driver="forward", seed=seed))
         rows["random"].append(exp.evaluate(os.path.basename(mind), "bc", driver="random", seed=seed))

@@ -37,7 +37,7 @@ import numpy as np
 
 from mindjax.scenes.arrays import SceneArrays
 from mindjax.scenes.config import AGENT_TOP
-from mindjax.scenes.navigation import cell_of
+from mindjax.scenes.navigation import cell_of, geodesic_distance
 from mindjax.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from mindjax.sim.physics import PhysicsConfig
 
@@ -227,3 +227,37 @@ def _search(scene, clear, physics, max_actions, clearance, goal_radius, any_head
                     overflow=c["peak"] > F, frontier_peak=c["peak"], end_pose=jnp.where(found, c["end"], c["start"]))
 
     return init, layer, finish
+
+
+def corrective_action(free, df, target_yaw, pose, physics: PhysicsConfig = PhysicsConfig(),
+                      settle: float = 0.05, straight: float = 0.03) -> jax.Array:
+    """The action a walker heading along the geodesic takes at an arbitrary `pose` (3,): the label
+    DAgger (`mindjax.train.dagger`) gives the states a learner's own rollout reaches, off the
+    expert's paths. One forward looked ahead on the target's geodesic distance field `df`
+    (`mindjax.scenes.navigation.DistanceField`) over the free grid `free` (G, G), from each of the
+    K = 360 / turn_deg headings the agent can reach by turning on the spot:
+
+    - walking: forward when the current heading's forward gains at most `straight` m less
+      geodesic distance than the best heading's (so runs go straight while they point roughly the
+      right way), else a turn towards the best heading, the shorter way (a tie: left). A forward
+      whose end point or midpoint lies in a blocked cell is no candidate.
+    - arrived (no forward brings the agent `settle` m closer): turn to the viewpoint's heading
+      `target_yaw` the shorter way, and stop once within half a turn of it.
+
+    Pure JAX; vmap it over poses and episodes."""
+    K = int(round(360.0 / physics.turn_deg))
+    step, turn = jnp.float32(physics.forward_m), jnp.float32(np.deg2rad(physics.turn_deg))
+    pose = jnp.asarray(pose, jnp.float32)
+    xy, yaw = pose[:2], pose[2]
+    here = geodesic_distance(df, xy)
+    k = jnp.arange(K)
+    unit = jnp.stack([jnp.cos(yaw + turn * k), jnp.sin(yaw + turn * k)], -1)
+    ends, mids = xy + step * unit, xy + 0.5 * step * unit
+    ok = _free_at(free, df.origin, df.cell_size, ends) & _free_at(free, df.origin, df.cell_size, mids)
+    gain = jnp.where(ok, here - jax.vmap(lambda p: geodesic_distance(df, p))(ends), -jnp.inf)
+    best = jnp.argmax(gain)  # the first of equals: the current heading, then the left turns
+    arrived = ~(gain[best] >= settle)
+    walk = jnp.where(gain[0] >= gain[best] - straight, FORWARD, jnp.where(best <= K // 2, TURN_LEFT, TURN_RIGHT))
+    dyaw = jnp.arctan2(jnp.sin(target_yaw - yaw), jnp.cos(target_yaw - yaw))
+    settle_turn = jnp.where(jnp.abs(dyaw) <= 0.5 * turn, STOP, jnp.where(dyaw > 0, TURN_LEFT, TURN_RIGHT))
+    return jnp.where(arrived, settle_turn, walk).astype(jnp.int32)

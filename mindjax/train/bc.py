@@ -190,4 +190,5 @@ STAGE = Stage(name="bc", config=BCStageConfig, trains=("navigator", "question"),
               prepare=prepare, loss=loss, Data=Data, Extra=Extra, key_metric="action_accuracy",
               frames=lambda ctx: ctx.config.batch_size * ctx.config.window, init_extra=init_extra,
               after_update=after_update, cache_poses=cache_poses, frozen_frames=frozen_frames,
+              cache_reads=("perception", "vae"),
               summary=("curriculum_level",))

@@ -16,7 +16,9 @@ and `prepare` reads them instead of rendering and encoding again. The update is 
 of the same numbers either way (a test checks that the trained parameters agree to float
 tolerance); `StageConfig.cache=False` turns it off. The cache lives in memory, keyed by the stage,
 its context, the split, the dataset's manifest hash and the frozen parameters' hash, and is reused
-by later stages of the process only under the same key.
+by later stages of the process only under the same key: the same pose choice and frame function
+(`cache_poses`, `frozen_frames`; dagger shares bc's), agent, camera, dataset, questions and the
+frozen parameters the frames read (`Stage.cache_reads`).
 
 On disk (`mindjax train --cache-dir DIR`, `run_stage(cache_dir=...)`), a cache is one `.npz` file in
 DIR named by the stage, the split and a hash of its key. The file carries its key in full and a
@@ -149,8 +151,13 @@ def build_cache(stage, ctx, frozen: dict, data, progress: bool = False, director
     """The FrozenCache of `stage` over `data`'s split (a StageData): every pose its selected
     questions need, rendered once and passed through `stage.frozen_frames` with `frozen`. With
     `directory`, read from (after checking) and written to a file there (see the module docstring)."""
-    frozen_sha = params_sha256(jax.device_get(frozen))
-    key = (stage, ctx, data.split_name, data.dataset_fingerprint, frozen_sha)
+    reads = tuple(frozen) if stage.cache_reads is None else tuple(m for m in stage.cache_reads if m in frozen)
+    frozen_sha = params_sha256(jax.device_get({m: frozen[m] for m in reads}))
+    # what the rows are a function of, not which stage asks: two stages with the same pose choice
+    # and frame function (bc, then dagger, which trains on bc's segments too) share one cache
+    questions = hashlib.sha256(np.ascontiguousarray(np.asarray(data.loader.indices, np.int64)).tobytes()).hexdigest()
+    key = (stage.cache_poses, stage.frozen_frames, ctx.agent, ctx.camera, ctx.path_length, data.split_name,
+           data.dataset_fingerprint, questions, frozen_sha)
     if key in _BUILT:
         return _BUILT[key]
     path = None

@@ -32,6 +32,7 @@ from mindjax.data.expert import spawn_index
 from mindjax.data.loader import Batch
 from mindjax.actions import STOP
 from mindjax.sim.env import EQAEnv, make_episode
+from mindjax.sim.expert import corrective_action
 from mindjax.train.agent import Agent
 from mindjax.train.rewards import RewardConfig, final_reward, planned_reward, progressive_reward
 from mindjax.train.stage import masked_mean
@@ -105,6 +106,7 @@ class Trajectory:
     stopped: jax.Array  # (B,) bool: ended by the agent's own stop
     correct: jax.Array  # (B,) bool
     rgb: Optional[jax.Array] = None  # (T, B, S, S, 3) when recorded
+    labels: Optional[jax.Array] = None  # (T, B) int32: `corrective_action` at each step's state, when asked
 
     @property
     def rewards(self) -> jax.Array:
@@ -113,10 +115,12 @@ class Trajectory:
 
 def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episodes,
                  rewards: RewardConfig = RewardConfig(), greedy: bool = False, driver="agent",
-                 record_frames: bool = False, p_stop: float = 0.05) -> Trajectory:
+                 record_frames: bool = False, p_stop: float = 0.05, corrective: bool = False) -> Trajectory:
     """Roll out B episodes for env.config.max_actions steps (see the module docstring). `driver`:
     one of DRIVERS, or an int array, the index of a scripted driver in SCRIPTED: then it may be
-    traced, and one compiled program serves every scripted driver."""
+    traced, and one compiled program serves every scripted driver. With `corrective`, the
+    trajectory's `labels` hold the corrective walker's action at each step's state
+    (`mindjax.sim.expert.corrective_action` on the env's distance field; DAgger's labels)."""
     scripted = scripted_index(driver) if isinstance(driver, str) else driver
     T = env.config.max_actions
     B = episodes.start_pose.shape[0]
@@ -146,6 +150,8 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
                    stopped=nxt.info["terminated"] & active, steps=nxt.info["steps"])
         if record_frames:
             rec["rgb"] = st.obs.rgb
+        if corrective:
+            rec["labels"] = jax.vmap(corrective_action)(episodes.scene.free, st.target, episodes.target_yaw, st.pose)
         return (nxt, ac), rec
 
     init = (state, agent.initial_carry((B,)))
@@ -168,7 +174,8 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
         active=rec["active"], done=rec["done"], r_p=rec["r_p"], r_m=r_m, r_f=r_f,
         values=rec["values"], poses=jnp.concatenate([state.pose[None], rec["poses"]], 0),
         dist=jnp.concatenate([state.info["dist_to_target"][None], rec["dist"]], 0), imagined=rec["imagined"],
-        final_logits=final_logits, n_actions=n, stopped=stopped, correct=correct, rgb=rec.get("rgb"))
+        final_logits=final_logits, n_actions=n, stopped=stopped, correct=correct, rgb=rec.get("rgb"),
+        labels=rec.get("labels"))
 
 
 def scripted_index(driver: str):

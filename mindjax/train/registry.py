@@ -16,7 +16,7 @@ from mindjax.train.agent import MODEL_NAMES
 from mindjax.train.stage import Stage
 
 # pipeline order: a stage may read the models of the stages before it
-MODULES = ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce")
+MODULES = ("perception", "vae", "imagery", "qa", "bc", "a2c", "reinforce", "dagger")
 
 
 def _load(modules) -> dict[str, Stage]:

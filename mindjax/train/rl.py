@@ -75,13 +75,14 @@ def env_for(ctx) -> EQAEnv:
     return EQAEnv(EnvConfig(camera=ctx.camera, max_actions=ctx.config.max_actions))
 
 
-def prepare(ctx, params, extra, batch, key):
-    """Roll out the batch's episodes (no gradient) from spawns drawn among `spawn_levels`."""
+def prepare(ctx, params, extra, batch, key, corrective: bool = False):
+    """Roll out the batch's episodes (no gradient) from spawns drawn among `spawn_levels` (with
+    `corrective`, labelled by the corrective walker: `run_episodes`)."""
     b = batch.questions
     k_level, k_run = jax.random.split(key)
     levels = sample_levels(k_level, b, tuple(SPAWN_LEVELS.index(s) for s in ctx.config.spawn_levels))
     eps = spawn_episodes(b, levels)
-    traj = run_episodes(ctx.agent, env_for(ctx), params, k_run, eps, rewards=ctx.config.rewards)
+    traj = run_episodes(ctx.agent, env_for(ctx), params, k_run, eps, rewards=ctx.config.rewards, corrective=corrective)
     return Data(traj=traj, valid=eps.valid, tokens=b.tokens, token_mask=b.token_mask)
 
 

@@ -156,6 +156,7 @@ class Stage:
     # question, (ctx, n_actions (Q,)) -> (Q, K) (-1: none), and the per-frame outputs, (ctx, params, rgb)
     cache_poses: Optional[Callable] = None
     frozen_frames: Optional[Callable] = None
+    cache_reads: Optional[tuple[str, ...]] = None  # the frozen models frozen_frames reads (None: all it is handed)
     summary: tuple[str, ...] = ()  # final metrics also written at the top of the stage's summary entry
     # (config) -> config: the fields `prepare` reads. Given, the loop (on one device; on a mesh the
     # update stays whole, mindjax.train.loop) compiles `prepare` as a program of its own, shared by
