@@ -14,11 +14,11 @@ every pose through the VAE) declares two functions on its `Stage`:
 batch its questions' rows as `batch.cache` = {leaf: (B, K, ...)} (zeros where the index is -1),
 and `prepare` reads them instead of rendering and encoding again. The update is the same function
 of the same numbers either way (a test checks that the trained parameters agree to float
-tolerance); `StageConfig.cache=False` turns it off. The cache lives in memory, keyed by the stage,
-its context, the split, the dataset's manifest hash and the frozen parameters' hash, and is reused
-by later stages of the process only under the same key: the same pose choice and frame function
-(`cache_poses`, `frozen_frames`; dagger shares bc's), agent, camera, dataset, questions and the
-frozen parameters the frames read (`Stage.cache_reads`).
+tolerance); `StageConfig.cache=False` turns it off. The cache lives in memory, keyed by what its
+rows are a function of: the pose choice and frame function (`cache_poses`, `frozen_frames`; dagger
+shares bc's), the agent, camera, split, questions, the dataset's manifest hash and the hash of the
+frozen parameters the frames read (`Stage.cache_reads`); a later stage of the process reuses it
+only under the same key.
 
 On disk (`mindjax train --cache-dir DIR`, `run_stage(cache_dir=...)`), a cache is one `.npz` file in
 DIR named by the stage, the split and a hash of its key. The file carries its key in full and a
@@ -88,11 +88,15 @@ def disk_key(stage, ctx, data, frozen_sha: str) -> dict:
     """Everything a cache's numbers depend on, as JSON: the key its file must carry."""
     from mindjax.train.checkpoint import config_to_dict
 
-    idx = np.ascontiguousarray(np.asarray(data.loader.indices, np.int64))
     return {"format": FORMAT, "stage": stage.name, "agent": config_to_dict(ctx.agent.config),
             "camera": config_to_dict(ctx.camera), "path_length": int(ctx.path_length),
             "split": data.split_name, "dataset_fingerprint": data.dataset_fingerprint,
-            "questions_sha256": hashlib.sha256(idx.tobytes()).hexdigest(), "frozen_params_sha256": frozen_sha}
+            "questions_sha256": _questions_sha(data), "frozen_params_sha256": frozen_sha}
+
+
+def _questions_sha(data) -> str:
+    """sha256 of the question indices `data` (a StageData) trains on."""
+    return hashlib.sha256(np.ascontiguousarray(np.asarray(data.loader.indices, np.int64)).tobytes()).hexdigest()
 
 
 def cache_path(directory: str, key: dict) -> str:
@@ -155,9 +159,8 @@ def build_cache(stage, ctx, frozen: dict, data, progress: bool = False, director
     frozen_sha = params_sha256(jax.device_get({m: frozen[m] for m in reads}))
     # what the rows are a function of, not which stage asks: two stages with the same pose choice
     # and frame function (bc, then dagger, which trains on bc's segments too) share one cache
-    questions = hashlib.sha256(np.ascontiguousarray(np.asarray(data.loader.indices, np.int64)).tobytes()).hexdigest()
     key = (stage.cache_poses, stage.frozen_frames, ctx.agent, ctx.camera, ctx.path_length, data.split_name,
-           data.dataset_fingerprint, questions, frozen_sha)
+           data.dataset_fingerprint, _questions_sha(data), frozen_sha)
     if key in _BUILT:
         return _BUILT[key]
     path = None

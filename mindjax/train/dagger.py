@@ -85,7 +85,7 @@ def loss(ctx, params, extra, data, key):
     planner_ce = masked_mean(cross_entropy(rep.planner_logits, y), to_planner)
     controller_ce = masked_mean(cross_entropy(rep.controller_logits, (y == carried).astype(jnp.int32)), asked)
     taken_agrees = masked_mean((traj.actions == y).astype(jnp.float32), mask)
-    demo_loss, demo_terms, demo_metrics = bc.loss(ctx, params, None, data.demo, None)
+    demo_loss, _, demo_metrics = bc.loss(ctx, params, None, data.demo, None)
     terms = {"planner_ce": planner_ce, "controller_ce": controller_ce, "bc_loss": demo_loss}
     metrics = {"label_agreement": taken_agrees,
                "label_stop": masked_mean((y == STOP).astype(jnp.float32), mask),
