@@ -296,7 +296,7 @@ def main(argv=None) -> int:
     ev.add_argument("--data", default=None, help="dataset folder (default: the one the run trained on)")
     ev.add_argument("--max-actions", type=int, default=100)
     ev.add_argument("--batch-size", type=int, default=16)
-    ev.add_argument("--limit", type=int, default=None, help="only the first N questions")
+    ev.add_argument("--limit", type=int, default=None, help="N of the split's questions, evenly spaced over it (so over its houses)")
     ev.add_argument("--seed", type=int, default=0)
     ev.add_argument("--quiet", action="store_true")
     ev.add_argument("--imagery", action="store_true",

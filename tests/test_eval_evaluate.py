@@ -9,7 +9,7 @@ import pytest
 
 from mindjax.data import load_dataset
 from mindjax.data.loader import Loader
-from mindjax.eval.evaluate import evaluate, evaluate_batch
+from mindjax.eval.evaluate import evaluate, evaluate_batch, evaluated_questions
 from mindjax.eval.metrics import METRIC_NAMES
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import EnvConfig, EQAEnv
@@ -37,17 +37,25 @@ def expert_result(setup):
                     limit=N_QUESTIONS)
 
 
-def test_expert_reaches_the_target_and_stops(expert_result):
+def test_expert_reaches_the_target_and_stops(setup, expert_result):
     agg = expert_result["aggregate"]["T-10"]
     assert agg["n"] + agg["n_invalid"] == N_QUESTIONS
     assert agg["stop"] == 1.0
     assert agg["d_T"] < 0.3
     assert agg["d_delta"] > 0
-    assert agg["r_T"] == 1.0 and agg["r_e"] == 1.0
+    # the expert ends at the target viewpoint: in the question's room where that viewpoint is (some
+    # datasets' viewpoints lie just past a doorway, in the next room: r_T is then 0 for the oracle too)
+    q, sc = setup[0]["test"].questions, setup[0]["test"].scenes
     for e in expert_result["episodes"]:
         if e["valid"]:
             assert e["d_min"] <= e["d_T"] + 1e-6 and e["d_min"] <= e["d_0"] + 1e-6
             assert 1 <= e["rank"] and 0 < e["reciprocal_rank"] <= 1
+            x0, y0, x1, y1 = sc["room_rect"][q["house"][e["question"]], q["room"][e["question"]]]
+            x, y = q["target_pose"][e["question"], :2]
+            margin = min(x - x0, x1 - x, y - y0, y1 - y)  # > 0 inside the room, < 0 outside
+            if abs(margin) > 0.15:
+                assert e["r_T"] == float(margin > 0), (e, margin)
+            assert e["r_e"] >= e["r_T"]
 
 
 def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
@@ -56,7 +64,7 @@ def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
     the logits agree, not just the argmax (an untrained QA model would give one answer anyway)."""
     ds, cfg, agent, params = setup
     loader = Loader(ds, "test", N_QUESTIONS)
-    batch = loader.batch(loader.indices[:N_QUESTIONS])
+    batch = loader.batch(evaluated_questions(loader.indices, N_QUESTIONS))
     ctx = StageContext(agent, cfg.qa, CameraConfig(width=64, height=64))
     data = jax.jit(lambda p, b: qa_stage.prepare(ctx, p, None, StageBatch(b), jax.random.key(0)))(params, batch)
     answer = jax.jit(agent.qa.answer)  # (jitted: one program, not op by op)
@@ -67,7 +75,7 @@ def test_expert_accuracy_equals_qa_on_expert_final_frames(setup, expert_result):
     rooms = jnp.asarray(ds["test"].questions["room"])
     outs = [evaluate_batch(agent, env, params, jax.random.key(0), loader.batch(idx), rooms[idx],
                            jnp.zeros((8,), jnp.int32), driver="expert")
-            for idx in np.split(np.asarray(loader.indices[:N_QUESTIONS], np.int32), N_QUESTIONS // 8)]
+            for idx in np.split(np.asarray(evaluated_questions(loader.indices, N_QUESTIONS), np.int32), N_QUESTIONS // 8)]
     valid = np.concatenate([np.asarray(o["valid"]) for o in outs])
     assert valid.sum() >= N_QUESTIONS - 1
     got = np.concatenate([np.asarray(o["logits"]) for o in outs])
@@ -91,3 +99,41 @@ def test_random_navigator(setup):
         assert all(np.isfinite(e[k]) for k in METRIC_NAMES)
         assert e["episode_length"] <= 40
         assert (e["stop"] == 1.0) == (e["episode_length"] < 40) or e["stop"] == 1.0
+
+
+def test_a_limited_evaluation_spreads_its_questions_over_the_split(setup):
+    """`limit` questions evenly spaced over the split, so over its houses (stored one after the
+    other), not the first `limit`: the first and the last question, distinct and in order."""
+    ds = setup[0]
+    idx = Loader(ds, "test", 1).indices
+    houses = ds["test"].questions["house"]
+    for k in (2, 3, len(idx) // 2):
+        got = evaluated_questions(idx, k)
+        assert len(got) == k and len(set(got.tolist())) == k and np.all(np.diff(got) > 0)
+        assert got[0] == idx[0] and got[-1] == idx[-1] and set(got) <= set(idx)
+    assert set(houses[evaluated_questions(idx, len(set(houses[idx])) * 3)]) == set(houses[idx])
+    np.testing.assert_array_equal(evaluated_questions(idx, None), idx)
+    np.testing.assert_array_equal(evaluated_questions(idx, len(idx) + 5), idx)
+    with pytest.raises(ValueError, match="limit"):
+        evaluated_questions(idx, 0)
+
+
+def test_an_experiments_cached_evaluation_is_of_the_questions_it_names(tmp_path, tiny, mind_run, monkeypatch):
+    """`Experiment.evaluate` reuses its cached aggregate only for the same questions (and actions
+    and seed): a budget that evaluates other questions evaluates again, never reads the old file."""
+    import dataclasses
+
+    import mindjax.eval.evaluate as ev
+    from mindjax.experiments.common import Experiment, budget
+
+    calls = []
+    real = ev.evaluate
+    monkeypatch.setattr(ev, "evaluate", lambda *a, **k: calls.append(k["limit"]) or real(*a, **k))
+    smoke = budget("smoke")
+    first = Experiment(str(tmp_path / "exp"), smoke, data=tiny, quiet=True, pretrain=mind_run)
+    agg = first.evaluate("pretrain", driver="random")
+    assert first.evaluate("pretrain", driver="random") == agg and calls == [smoke.eval_limit]
+    other = dataclasses.replace(smoke, eval_limit=smoke.eval_limit - 1)
+    again = Experiment(str(tmp_path / "exp"), other, data=tiny, quiet=True, pretrain=mind_run)
+    again.evaluate("pretrain", driver="random")
+    assert calls == [smoke.eval_limit, smoke.eval_limit - 1]

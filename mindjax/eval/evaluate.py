@@ -70,12 +70,12 @@ def _evaluate_batch(agent, env, params, key, batch, room, level, which, record):
 def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_actions: int = EVAL_MAX_ACTIONS,
              batch_size: int = 16, seed: int = 0, driver: str = "agent", levels=(0, 1, 2), progress: bool = False,
              limit: int | None = None) -> dict:
-    """Every question of `split` from each spawn level in `levels`: per-episode metrics and the
-    aggregates of `mindjax.eval.metrics.aggregate` (plain means over valid episodes)."""
+    """Every question of `split` (or `limit` of them, `evaluated_questions`) from each spawn level
+    in `levels`: per-episode metrics and the aggregates of `mindjax.eval.metrics.aggregate` (plain means over valid episodes)."""
     s = agent.config.image_size
     env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=max_actions))
     loader = Loader(dataset, split, batch_size)
-    idx_all = loader.indices if limit is None else loader.indices[:limit]
+    idx_all = evaluated_questions(loader.indices, limit)
     rooms = dataset[split].questions["room"]
     per, lev, val, qidx = {k: [] for k in METRIC_NAMES}, [], [], []
     chunks = [idx_all[i:i + batch_size] for i in range(0, len(idx_all), batch_size)]
@@ -113,6 +113,19 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
     return {"split": split, "driver": driver, "max_actions": max_actions, "aggregate": aggregate(per, level, valid),
             "by_type": accuracy_by_type(per["accuracy"], qtype, level, valid, chance_accuracy(dataset), QUESTION_TYPES),
             "episodes": episodes}
+
+
+def evaluated_questions(indices, limit: int | None = None) -> np.ndarray:
+    """The questions an evaluation with `limit` runs: all of `indices` (a split's selected questions,
+    in order), or `limit` of them evenly spaced over it. A split's questions are stored house by
+    house, so the first `limit` would cover only a few of its houses (the small preset's first 100
+    test questions: 6 of its 20)."""
+    indices = np.asarray(indices)
+    if limit is not None and limit < 1:
+        raise ValueError(f"limit must be a positive number of questions (got {limit})")
+    if limit is None or limit >= len(indices):
+        return indices
+    return indices[np.linspace(0, len(indices) - 1, limit).round().astype(np.int64)]
 
 
 def chance_accuracy(dataset: Dataset) -> dict:

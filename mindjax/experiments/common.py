@@ -40,7 +40,7 @@ class Budget:
     steps: dict  # stage -> updates
     overrides: dict  # dotted config overrides for every run
     eval_max_actions: int
-    eval_limit: Optional[int]  # questions of the test split evaluated (None: all)
+    eval_limit: Optional[int]  # questions of the test split evaluated, evenly spaced (None: all)
     eval_batch: int
     fewshot_sizes: tuple[int, ...]
 
@@ -177,23 +177,29 @@ class Experiment:
     def evaluate(self, name: str, nav_stage: Optional[str] = None, driver: str = "agent", seed: int = 0) -> dict:
         """Aggregated test metrics of a run's navigator (cached in the run's eval/ folder); `seed`
         draws the evaluation's randomness (the random navigator), one per navigator seed."""
-        from mindjax.eval.evaluate import evaluate, load_agent, write_eval
+        from mindjax.data.loader import Loader
+        from mindjax.eval.evaluate import evaluate, evaluated_questions, load_agent, write_eval
 
         tag = f"{nav_stage or 'last'}-{driver}"
         written = os.path.join(self.out, name)  # never into a --pretrain run: it is read only
         os.makedirs(written, exist_ok=True)
         cache = os.path.join(written, f"eval-{tag}.json")
+        b = self.budget
+        # what the cached aggregate is of: reused only for the same questions, actions and seed
+        key = {"questions": [int(q) for q in evaluated_questions(Loader(self.ds, "test", 1).indices, b.eval_limit)],
+               "max_actions": b.eval_max_actions, "seed": seed}
         if os.path.isfile(cache):
             with open(cache) as f:
-                return json.load(f)
+                old = json.load(f)
+            if all(old.get(k) == v for k, v in key.items()):
+                return old["aggregate"]
         agent, params, info = load_agent(self.run(name), nav_stage, need_navigator=driver == "agent")
-        b = self.budget
         res = evaluate(agent, params, self.ds, "test", max_actions=b.eval_max_actions, batch_size=b.eval_batch,
                        driver=driver, limit=b.eval_limit, seed=seed)
         res.update(run=self.run(name), nav_stage=info["nav_stage"], variant=info["variant"])
         write_eval(written, res)
         with open(cache + ".tmp", "w") as f:
-            json.dump(res["aggregate"], f)
+            json.dump({**key, "aggregate": res["aggregate"]}, f)
         os.replace(cache + ".tmp", cache)
         return res["aggregate"]
 
@@ -282,7 +288,7 @@ def write_report(exp: Experiment, title: str, lines: Sequence[str]) -> str:
     head = [f"# {title}", "", f"Budget `{exp.budget.name}` (seeds {list(exp.budget.seeds)}, models "
             f"`{exp.budget.size}`, dataset `{exp.ds.config.preset}` at {exp.data}); test split, at most "
             f"{exp.budget.eval_max_actions} actions per episode"
-            + (f", the first {exp.budget.eval_limit} questions" if exp.budget.eval_limit else "")
+            + (f", {exp.budget.eval_limit} questions evenly spaced over it" if exp.budget.eval_limit else "")
             + f". Wall time {exp.wall():.0f} s.", ""]
     with open(p + ".tmp", "w") as f:
         f.write("\n".join(head + list(lines)) + "\n")
