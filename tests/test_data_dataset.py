@@ -70,6 +70,12 @@ def test_expert_replay_success_and_targets(ds):
         assert (q["target_visible"][two, 1] >= cfg.min_visible).all()
         assert (q["final_visible"][:, 0] >= cfg.min_visible).all()
         assert (np.linalg.norm(q["final_pose"][:, :2] - q["target_pose"][:, :2], axis=1) <= cfg.success_radius).all()
+        # the viewpoint is in the question's room, success_radius from its walls, so the expert ends in it
+        rect = ds[s].scenes["room_rect"][q["house"], q["room"]]
+        for pose, margin in ((q["target_pose"], cfg.success_radius - 1e-5), (q["final_pose"], 0.0)):
+            inside = np.minimum(np.minimum(pose[:, 0] - rect[:, 0], rect[:, 2] - pose[:, 0]),
+                                np.minimum(pose[:, 1] - rect[:, 1], rect[:, 3] - pose[:, 1]))
+            assert (inside >= margin).all(), (s, np.flatnonzero(inside < margin))
         n = q["n_actions"]
         acts = q["actions"].astype(int)
         assert ((acts >= 0).sum(1) == n).all()
@@ -203,10 +209,11 @@ def test_unknown_version_and_missing_manifest(tiny, tmp_path, capsys):
         load_dataset(bad)
 
 
-@pytest.mark.parametrize("version,why", [(1, "old greedy expert"), (2, "count the final turns on the spot")])
+@pytest.mark.parametrize("version,why", [(1, "old greedy expert"), (2, "count the final turns on the spot"),
+                                         (3, "outside the question's room")])
 def test_old_format_versions_are_refused_with_a_regenerate_message(tiny, tmp_path, capsys, version, why):
-    """A dataset of format version 1 (the old greedy expert's paths) or 2 (spawns counted from the
-    stop) is refused by name and version with the reason and the command that regenerates it;
+    """A dataset of format version 1 (the old greedy expert's paths), 2 (spawns counted from the
+    stop) or 3 (viewpoints that could lie past a doorway) is refused by name and version with the reason and the command that regenerates it;
     `mindjax train` on it exits non-zero and writes nothing."""
     old = str(tmp_path / f"v{version}")
     shutil.copytree(tiny, old)

@@ -7,7 +7,7 @@ import dataclasses
 from mindjax import checks
 from mindjax.scenes.config import HouseConfig
 
-FORMAT_VERSION = 3  # 3: spawns counted from the arrival at the target's position (2: from the stop; 1: greedy expert)
+FORMAT_VERSION = 4  # 4: viewpoints inside the question's room (3: could be past a doorway; 2: spawns from the stop; 1: greedy expert)
 SPLITS = ("train", "val", "test")
 
 

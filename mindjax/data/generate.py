@@ -105,7 +105,12 @@ def process_house(cfg: DataConfig, seed: int, index: int) -> dict:
     for w, tg in enumerate(wanted):
         boxes = [house.objects[o].aabb for o in tg]
         d = np.min([_footprint_distance(centers, b) for b in boxes], axis=0)
-        near = np.flatnonzero((d >= cfg.view_range[0]) & (d <= cfg.view_range[1]))
+        # in the referent's room (the question's), far enough from its walls that the expert's end,
+        # within success_radius of the viewpoint, is in it too: not just past a doorway
+        x0, y0, x1, y1 = house.rooms[house.objects[tg[0]].room].rect
+        inside = np.minimum(np.minimum(centers[:, 0] - x0, x1 - centers[:, 0]),
+                            np.minimum(centers[:, 1] - y0, y1 - centers[:, 1])) >= cfg.success_radius
+        near = np.flatnonzero((d >= cfg.view_range[0]) & (d <= cfg.view_range[1]) & inside)
         if len(near) > cfg.candidates:
             near = np.sort(rng.choice(near, cfg.candidates, replace=False))
         look = np.mean([[(b[0] + b[3]) / 2, (b[1] + b[4]) / 2] for b in boxes], axis=0)

@@ -37,13 +37,16 @@ from mindjax.data.questions import QUESTION_TYPES
 from mindjax.data.vocab import ANSWER_VOCAB, MAX_QUESTION_TOKENS, QUESTION_VOCAB
 
 MANIFEST = "manifest.json"
-KNOWN_VERSIONS = (3,)
+KNOWN_VERSIONS = (4,)
 # versions this mindjax once wrote but no longer reads, and why
 RETIRED_VERSIONS = {1: "its expert paths come from the old greedy expert (zig-zag walks that turn to the "
                        "viewpoint's heading in place at the end); version 2 holds minimum-action paths",
                     2: "its T-10/30/50 spawns count the final turns on the spot from the stop, so half of its "
                        "T-10 spawns stand on the target already; version 3 counts them from the arrival at "
-                       "the target's position"}
+                       "the target's position",
+                    3: "some of its target viewpoints lie outside the question's room (just past a doorway), "
+                       "where even the expert's in-room metrics r_T and r_e are 0; version 4 draws them "
+                       "inside the room"}
 SCENE_FIELDS = ("box_center", "box_half", "box_rgba", "box_is_wall", "box_object", "box_mask", "room_rect",
                 "room_type", "room_mask", "bounds", "wall_height", "free", "grid_origin", "cell_size", "n_boxes")
 QUESTION_FIELDS = ("house", "type", "tokens", "answer", "referent", "subject", "room", "target_pose",
