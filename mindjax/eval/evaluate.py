@@ -71,7 +71,8 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
              batch_size: int = 16, seed: int = 0, driver: str = "agent", levels=(0, 1, 2), progress: bool = False,
              limit: int | None = None) -> dict:
     """Every question of `split` (or `limit` of them, `evaluated_questions`) from each spawn level
-    in `levels`: per-episode metrics and the aggregates of `mindjax.eval.metrics.aggregate` (plain means over valid episodes)."""
+    in `levels`: per-episode metrics and the aggregates of `mindjax.eval.metrics.aggregate` (plain
+    means over valid episodes)."""
     s = agent.config.image_size
     env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=max_actions))
     loader = Loader(dataset, split, batch_size)
