@@ -302,7 +302,7 @@ def main(argv=None) -> int:
     ev.add_argument("--imagery", action="store_true",
                     help="the world model instead (mind): VAE reconstruction vs the mean frame, imagery vs copying "
                          "the present, active latent units; RUN/eval/<split>-imagery[-N].{json,md}")
-    ev.add_argument("--questions", type=int, default=100, help="with --imagery: the split's first N questions (0: all)")
+    ev.add_argument("--questions", type=int, default=100, help="with --imagery: N of the split's questions, evenly spaced over its houses (0: all)")
     ev.add_argument("--ahead", type=int, default=None,
                     help="with --imagery: actions ahead the imagery predicts (default: the run's imagery.ahead)")
     ev.set_defaults(func=cmd_eval)

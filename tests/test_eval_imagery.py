@@ -77,7 +77,7 @@ def test_figures_of_one_question_match_independent_computations(world):
     assert r["mean_frame_mse"] > 0 and r["imagery_mse"] > 0
 
 
-def test_cli_writes_the_figures_without_overwriting(mind_run, tmp_path, capsys):
+def test_cli_writes_the_figures_without_overwriting(tiny, mind_run, tmp_path, capsys):
     run = _copy(mind_run, tmp_path)
     for k, name in ((1, "test-imagery"), (2, "test-imagery-2")):
         capsys.readouterr()
@@ -88,6 +88,10 @@ def test_cli_writes_the_figures_without_overwriting(mind_run, tmp_path, capsys):
             got = json.load(f)
         assert all(np.isfinite(got[f]) for f in FIELDS)
         assert got["questions"] == 4 and got["ahead"] == 5  # the run's imagery.ahead
+        # spread over the split's houses, not its first four: its first and last question among them
+        selected = np.flatnonzero(load_dataset(tiny)["test"].selected)
+        ids = got["question_ids"]
+        assert len(set(ids)) == 4 and ids[0] == selected[0] and ids[-1] == selected[-1]
         assert os.path.isfile(os.path.join(run, "eval", name + ".md"))
     assert "mean train frame" in open(os.path.join(run, "eval", "test-imagery.md")).read()
 

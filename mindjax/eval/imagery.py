@@ -3,13 +3,13 @@
     result = imagery_metrics(agent, params, dataset, split="test", ahead=5)
     mindjax eval --run RUN --split test --imagery      # RUN/eval/test-imagery[-N].{json,md}
 
-Over the first `questions` selected questions of the split (their houses are held out: the
-splits share none), every pose of each expert path is rendered at the agent's camera and
+Over `questions` selected questions of the split, evenly spaced over its houses (which are held
+out: the splits share none), every pose of each expert path is rendered at the agent's camera and
 encoded by the VAE (posterior mean m_t). Then, against baselines that know nothing:
 
 - `vae_recon_mse`: per-pixel mean squared error (RGB in [0, 1]) of decode(m_t) against the frame;
 - `mean_frame_mse`: the same for one constant image, the train split's mean frame (over the
-  poses of its first `questions` questions): a VAE that draws the mean image scores this;
+  poses of `questions` of its questions, spread the same way): a VAE that draws the mean image scores this;
 - `imagery_mse`: the MDN-RNN, stepped along the path from a zero carry on (m_t, a_t) as the
   imagery stage trains it, predicts the future code (with `ImageryConfig.stepping="action"`
   m_{t+k}, k = `ahead`; with "planner", stepped at the expert's planner steps only, the code at
@@ -99,9 +99,13 @@ def _path_frames(agent, params, camera, split, qidx, progress_desc=None):
     return rgb, mu, recon, offsets
 
 
-def _first(split, k):
-    idx = np.flatnonzero(split.selected)
-    return idx[:k] if k else idx
+def _questions(split, k):
+    """`k` of the split's selected questions evenly spaced over it (0: all), as the navigation
+    evaluation takes them (`mindjax.eval.evaluate.evaluated_questions`): the split is stored
+    house by house, so its first k would come from a few houses."""
+    from mindjax.eval.evaluate import evaluated_questions
+
+    return evaluated_questions(np.flatnonzero(split.selected), k or None)
 
 
 def trained_ahead(run: str) -> Optional[int]:
@@ -166,8 +170,8 @@ def imagery_metrics(agent, params, dataset, split: str = "test", ahead: Optional
             raise ValueError(f"ahead: must be a positive integer (got {ahead!r})")
     camera = camera_for(agent.config)
     test = dataset[split]
-    qidx = _first(test, questions)
-    train_rgb = _path_frames(agent, params, camera, dataset["train"], _first(dataset["train"], questions))[0]
+    qidx = _questions(test, questions)
+    train_rgb = _path_frames(agent, params, camera, dataset["train"], _questions(dataset["train"], questions))[0]
     mean_frame = train_rgb.mean(axis=0)
     del train_rgb
     rgb, mu, recon, off = _path_frames(agent, params, camera, test, qidx,
@@ -207,6 +211,7 @@ def imagery_metrics(agent, params, dataset, split: str = "test", ahead: Optional
     return {
         "split": split,
         "questions": int(len(qidx)),
+        "question_ids": [int(i) for i in qidx],
         "frames": int(len(rgb)),
         "stepping": stepping,
         "ahead": ahead,
