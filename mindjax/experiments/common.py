@@ -70,14 +70,18 @@ BUDGETS = {
     # 0.05, not 0.5: Adam makes the value head's own step blind to that weight, so what it sets is
     # how hard the critic's regression pulls on the planner it shares with the policy; at 0.5 a2c
     # fell behind bc at T-30 (3.26 / 3.38 against 3.19 / 3.21 m, PACMAN / MIND); at 0.05 it beats bc
-    # at T-30 (2.94 / 2.96) and PACMAN at T-50 (6.21 against 6.52; MIND 6.42 against 6.39), 3 seeds
+    # at T-30 (2.94 / 2.96) and PACMAN at T-50 (6.21 against 6.52; MIND 6.42 against 6.39), 3 seeds.
+    # DAgger rolls out from the T-10 spawns only: from every level its navigators tied the random
+    # walker at T-10 (d_T 1.25 / 1.20 against 1.19, PACMAN / MIND, 3 seeds); from T-10 they beat it in
+    # every seed (1.09 / 1.13), at 3.05 / 2.93 for T-30 and 5.92 / 6.09 for T-50 (from every level
+    # 2.98 / 2.95 and 5.80 / 5.93)
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
                   {"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150,
                    "dagger": 200},
                   {"vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.master_accuracy": 0.8, "bc.level_patience": 3,
                    "a2c.max_actions": 60, "reinforce.max_actions": 60, "a2c.batch_size": 16,
                    "reinforce.batch_size": 16, "a2c.value_coef": 0.05,
-                   "dagger.max_actions": 60, "dagger.batch_size": 16},
+                   "dagger.max_actions": 60, "dagger.batch_size": 16, "dagger.spawn_levels": ["T-10"]},
                   eval_max_actions=100, eval_limit=100, eval_batch=16, fewshot_sizes=(50, 100, 200, 400)),
     # the paper's scale: its preset, its model sizes, long schedules (accelerators)
     "full": Budget("full", "paper", "paper", (0, 1, 2),
