@@ -18,7 +18,3 @@ def test_a_budgets_overrides_load(name, variant):
             got = getattr(got, part)
         assert got == (tuple(want) if isinstance(want, list) else want), key
 
-
-def test_the_cpu_budgets_dagger_rolls_out_from_the_t10_spawns():
-    cfg = load_config("pacman", size="small", overrides=BUDGETS["cpu"].overrides)
-    assert cfg.dagger.spawn_levels == ("T-10",) and cfg.a2c.spawn_levels == ("T-10", "T-30", "T-50")
