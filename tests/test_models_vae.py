@@ -153,3 +153,21 @@ def test_subpixel_upsampling_spans_transposed_convolution():
         assert v.decode(v.init(jax.random.key(1)), jnp.zeros((2, 4))).shape == (2, 64, 64, 3)
     with pytest.raises(ValueError, match="VAEConfig.upsample"):
         VAEConfig(upsample="bilinear")
+
+
+@pytest.mark.parametrize("kernel, channels, size", [(4, 3, 64), (4, 3, 14), (2, 3, 16), (6, 2, 16), (4, 16, 16)])
+def test_down_convolution_is_a_stride_two_same_convolution(kernel, channels, size):
+    """The encoders' DownConv2x (space-to-depth + matmul on the RGB layer, lax's convolution on
+    deeper ones) is nn.Conv(stride 2, SAME): the same parameters from the same key, the same map."""
+    import flax.linen as nn
+
+    from mindjax.models._common import DownConv2x, conv_kernel_init
+
+    x = jax.random.uniform(jax.random.key(2), (3, size, size, channels))
+    ref = nn.Conv(5, (kernel, kernel), strides=(2, 2), padding="SAME", kernel_init=conv_kernel_init)
+    ours = DownConv2x(5, kernel)
+    p = ref.init(jax.random.key(3), x)
+    assert jax.tree.map(np.shape, p) == jax.tree.map(np.shape, ours.init(jax.random.key(3), x))
+    jax.tree.map(np.testing.assert_array_equal, p, ours.init(jax.random.key(3), x))
+    p = jax.tree.map(lambda a: a + 0.5, p)  # a non-zero bias
+    np.testing.assert_allclose(ours.apply(p, x), ref.apply(p, x), rtol=1e-5, atol=1e-5)

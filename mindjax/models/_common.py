@@ -96,6 +96,51 @@ class UpConv2x(nn.Module):
         return depth_to_space(nn.Conv(4 * self.features, (3, 3), padding="SAME", kernel_init=conv_kernel_init, name="conv")(x), 2)
 
 
+def space_to_depth_conv(x, kernel, bias):
+    """A stride-2 "SAME" convolution of x (N, H, W, C), H and W even, with an even kernel (k, k, C, O):
+    the same map as `lax.conv_general_dilated(x, kernel, (2, 2), "SAME") + bias`, computed as a
+    space-to-depth of the padded input (2x2 blocks, 4C channels) and one matmul over the (k/2)^2
+    neighbouring blocks each output reads."""
+    n, h, w, c = x.shape
+    k, o = kernel.shape[0], kernel.shape[-1]
+    pad = (k - 2) // 2  # SAME for stride 2 on an even size pads k - 2 in all, as evenly as it can
+    xp = jnp.pad(x, ((0, 0), (pad, k - 2 - pad), (pad, k - 2 - pad), (0, 0)))
+    hb, wb = xp.shape[1] // 2, xp.shape[2] // 2
+    blocks = xp.reshape(n, hb, 2, wb, 2, c).transpose(0, 1, 3, 2, 4, 5).reshape(n, hb, wb, 4 * c)
+    r = k // 2
+    patches = jnp.concatenate([blocks[:, i:i + h // 2, j:j + w // 2] for i in range(r) for j in range(r)], -1)
+    # kernel[2i + di, 2j + dj, c] multiplies block (i, j)'s channel (di, dj, c)
+    w2 = kernel.reshape(r, 2, r, 2, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(r * r * 4 * c, o)
+    return patches @ w2 + bias
+
+
+class DownConv2x(nn.Module):
+    """A stride-2 "SAME" convolution (x2 downsampling), with nn.Conv's parameters (`kernel`
+    (k, k, C, O), lecun-normal; `bias` (O,), zeros) under its own name.
+
+    On an input of at most `S2D_MAX_CHANNELS` channels (the RGB frame) with an even kernel it runs
+    as `space_to_depth_conv`: XLA:CPU's convolution is slow on 3 input channels, and this form of
+    the first layer is ~1.7x faster at batch 16 and 64 (a 16-channel 4x4 layer on a 64x64 frame,
+    0.55 against 0.95 ms at batch 16); on deeper layers it is slower, so they stay
+    `lax.conv_general_dilated`."""
+
+    features: int
+    kernel: int = 4
+
+    @nn.compact
+    def __call__(self, x):
+        c = x.shape[-1]
+        kernel = self.param("kernel", conv_kernel_init, (self.kernel, self.kernel, c, self.features))
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,))
+        if c <= S2D_MAX_CHANNELS and self.kernel % 2 == 0 and x.shape[1] % 2 == 0 and x.shape[2] % 2 == 0:
+            return space_to_depth_conv(x, kernel, bias)
+        y = jax.lax.conv_general_dilated(x, kernel, (2, 2), "SAME", dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        return y + bias
+
+
+S2D_MAX_CHANNELS = 4
+
+
 def conv_kernel_init(key, shape, dtype=jnp.float32):
     """Flax's default conv kernel init (lecun_normal, fan_in = prod(shape[:-1])) drawn as a 2-D
     array and reshaped: the same distribution, but XLA:CPU compiles a rank-4 random draw ~6x

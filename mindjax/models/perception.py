@@ -131,8 +131,7 @@ class _PerceptionModule(nn.Module):
 
     def setup(self):
         c = self.config
-        k = (c.kernel, c.kernel)
-        self.enc = [nn.Conv(ch, k, strides=(2, 2), padding="SAME", kernel_init=C.conv_kernel_init, name=f"enc_conv{i}") for i, ch in enumerate(c.channels)]
+        self.enc = [C.DownConv2x(ch, c.kernel, name=f"enc_conv{i}") for i, ch in enumerate(c.channels)]
         up = tuple(reversed(c.channels[:-1]))
         self.rgb_dec = _Decoder(up + (3,), c.kernel, c.upsample, name="rgb")
         self.depth_dec = _Decoder(up + (1,), c.kernel, c.upsample, name="depth")

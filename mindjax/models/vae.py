@@ -66,8 +66,7 @@ class _VAEModule(nn.Module):
 
     def setup(self):
         c = self.config
-        k = (c.kernel, c.kernel)
-        self.enc = [nn.Conv(ch, k, strides=(2, 2), padding="SAME", kernel_init=C.conv_kernel_init, name=f"enc_conv{i}") for i, ch in enumerate(c.channels)]
+        self.enc = [C.DownConv2x(ch, c.kernel, name=f"enc_conv{i}") for i, ch in enumerate(c.channels)]
         self.mu = nn.Dense(c.latent_dim, name="mu")
         self.logvar = nn.Dense(c.latent_dim, name="logvar")
         self.dec_in = nn.Dense(c.map_size * c.map_size * c.channels[-1], name="dec_in")
