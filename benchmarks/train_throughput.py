@@ -9,8 +9,11 @@ Every update is built as the training loop builds it (`mindjax.train.loop.run_st
 `jax.jit(make_update(stage, ctx)[0], donate_argnums=0)`, the state from `template_state`, the
 frozen models fresh from `Agent.init(key, stage.needed(variant))` (fresh weights: the throughput
 does not depend on what the weights learned, but the episode lengths do, see below), and the
-batches from `StageData(ds, B, seed).batch_at(step)` (built before the clock starts; their cost
-is `loader_s`).
+batches from `StageData(ds, B, seed, target_fields=stage.rolls_out).batch_at(step)` (built before
+the clock starts; their cost is `loader_s`). A stage that rolls out episodes reads its targets'
+distance fields from the split's `mindjax.data.targets.TargetFields`, solved once per split and
+process before the first update (as run_stage does; `target_fields_s` and `target_fields_mb` in
+the a2c JSON), not inside every update.
 
 a2c: one update = a rollout of T = a2c.max_actions lockstep steps of B envs (every env is
 stepped and rendered at every step; a finished episode stays frozen but is still computed) +
@@ -106,6 +109,7 @@ from mindjax.cli import enable_compilation_cache
 from mindjax.data.config import preset
 from mindjax.data.expert import SPAWN_LEVELS
 from mindjax.data.storage import load_dataset
+from mindjax.data.targets import target_fields
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import make_episode
 from mindjax.actions import FORWARD, TURN_LEFT, TURN_RIGHT
@@ -194,7 +198,9 @@ class Update:
         self.frozen = agent.init(key, stage.needed(variant))
         update, _ = make_update(stage, ctx)
         self.fn = jax.jit(update, donate_argnums=0)
-        self.data = StageData(ds, batch, seed, box_class=stage.needs_box_classes)
+        self.data = StageData(ds, batch, seed, box_class=stage.needs_box_classes, target_fields=stage.rolls_out)
+        # a stage that rolls out reads its targets' distance fields, solved once per split (as in run_stage)
+        self.fields = target_fields(ds[self.data.split_name]) if stage.rolls_out else None
         self.frames = stage.frames(ctx)
         self.step = 0
         self.metrics = []
@@ -357,6 +363,7 @@ def bench_a2c(variant, size, batch, ds, args, env_only: EnvOnly):
         "active_share": ep_len / T,
         "active_env_frames_per_s": fps * ep_len / T,
         "loader_s": statistics.median(loader),
+        "target_fields_s": u.fields.solve_s, "target_fields_mb": u.fields.fields.nbytes / 2**20,
         "repeat_s": upd,
         "env_only_repeat_s": base["scan"],
         "env_step_py_repeat_s": base["per_call"],

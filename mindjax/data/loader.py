@@ -13,13 +13,14 @@ with their d_0, and a `valid` mask (the last batch of an epoch is padded to
 
 from __future__ import annotations
 
-from typing import Iterator
+from typing import Iterator, Optional
 
 import flax.struct
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from mindjax.data import targets
 from mindjax.data.storage import SCENE_FIELDS, Dataset
 from mindjax.scenes.arrays import SceneArrays
 
@@ -42,13 +43,20 @@ class Batch:
     spawn_d0: jax.Array  # (B, 3) geodesic distance from the spawn to the target
     valid: jax.Array  # (B,) bool: a real question (False on padding)
     index: jax.Array  # (B,) int32 question index within the split's pool
+    # (B, G, G) float32 the geodesic distance field to each target, when the loader was asked for
+    # them (`target_fields=True`, mindjax.data.targets); otherwise the rollout solves them
+    target_distance: Optional[jax.Array] = None
 
 
 class Loader:
-    def __init__(self, dataset: Dataset, split: str, batch_size: int, drop_last: bool = False):
+    def __init__(self, dataset: Dataset, split: str, batch_size: int, drop_last: bool = False,
+                 target_fields: bool = False, progress: bool = False):
+        """`target_fields`: batches carry `target_distance`, the split's target distance fields
+        (solved at the first batch, once per split and process; a progress bar if `progress`)."""
         if not isinstance(batch_size, int) or batch_size <= 0:
             raise ValueError(f"batch_size must be a positive integer (got {batch_size!r})")
         self.split = dataset[split]
+        self.target_fields, self.progress = bool(target_fields), progress  # solved at the first batch
         self.batch_size = batch_size
         self.drop_last = drop_last
         self.indices = np.flatnonzero(self.split.selected).astype(np.int32)
@@ -82,6 +90,8 @@ class Loader:
             poses=jnp.asarray(q["expert_poses"][idx]), pose_mask=jnp.asarray(pmask),
             spawn_pose=jnp.asarray(q["spawn_pose"][idx]), spawn_valid=jnp.asarray(q["spawn_valid"][idx]),
             spawn_d0=jnp.asarray(q["spawn_d0"][idx]), valid=jnp.asarray(valid), index=jnp.asarray(idx),
+            target_distance=(jnp.asarray(targets.target_fields(self.split, self.progress).gather(idx))
+                             if self.target_fields else None),
         )
 
     def epoch(self, key: jax.Array) -> Iterator[Batch]:

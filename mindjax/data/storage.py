@@ -279,6 +279,8 @@ class Split:
     text: list
     answer_text: list
     selected: np.ndarray  # (Q,) bool: the questions of the dataset (balanced subset when balancing is on)
+    # the distance fields to its questions' targets, solved on first use (mindjax.data.targets)
+    target_fields: object = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def n_houses(self) -> int:

@@ -75,7 +75,7 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
     means over valid episodes)."""
     s = agent.config.image_size
     env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=max_actions))
-    loader = Loader(dataset, split, batch_size)
+    loader = Loader(dataset, split, batch_size, target_fields=True)
     idx_all = evaluated_questions(loader.indices, limit)
     rooms = dataset[split].questions["room"]
     per, lev, val, qidx = {k: [] for k in METRIC_NAMES}, [], [], []

@@ -56,4 +56,4 @@ STAGE = Stage(name="a2c", config=A2CStageConfig, trains=("navigator", "question"
               needs=("perception", "vae", "imagery", "qa"), prepare=rl.prepare, loss=loss, Data=rl.Data,
               key_metric="return", init_from="bc",
               frames=lambda ctx: ctx.config.batch_size * ctx.config.max_actions,
-              prepare_config=rl.rollout_config)
+              prepare_config=rl.rollout_config, rolls_out=True)

@@ -98,4 +98,4 @@ STAGE = Stage(name="dagger", config=DAggerStageConfig, trains=("navigator", "que
               needs=("perception", "vae", "imagery", "qa"), prepare=prepare, loss=loss, Data=Data,
               key_metric="label_agreement", init_from="bc",
               frames=lambda ctx: ctx.config.batch_size * (ctx.config.max_actions + ctx.config.window),
-              cache_poses=bc.cache_poses, frozen_frames=bc.frozen_frames, cache_reads=bc.STAGE.cache_reads)
+              cache_poses=bc.cache_poses, frozen_frames=bc.frozen_frames, cache_reads=bc.STAGE.cache_reads, rolls_out=True)

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from mindjax.data.expert import spawn_index
 from mindjax.data.loader import Batch
 from mindjax.actions import STOP
-from mindjax.sim.env import EQAEnv, make_episode
+from mindjax.sim.env import Episode, EQAEnv, make_episode
 from mindjax.sim.expert import corrective_action
 from mindjax.train.agent import Agent
 from mindjax.train.rewards import RewardConfig, final_reward, planned_reward, progressive_reward
@@ -55,6 +55,7 @@ class Episodes:
     answer: jax.Array  # (B,)
     room: jax.Array  # (B,) the target's room index in its house (-1: none)
     valid: jax.Array  # (B,) bool
+    distance: Optional[jax.Array] = None  # (B, G, G) the targets' distance fields (None: solved by the rollout)
 
 
 def spawn_episodes(batch: Batch, level, room=None) -> Episodes:
@@ -73,7 +74,8 @@ def spawn_episodes(batch: Batch, level, room=None) -> Episodes:
     room = jnp.full(level.shape, -1, jnp.int32) if room is None else jnp.asarray(room, jnp.int32)
     return Episodes(scene=batch.scene, start_pose=start, target_xy=batch.target_pose[:, :2],
                     target_yaw=batch.target_pose[:, 2], expert_actions=expert, tokens=batch.tokens,
-                    token_mask=batch.token_mask, answer=batch.answer, room=room, valid=batch.valid & ok)
+                    token_mask=batch.token_mask, answer=batch.answer, room=room, valid=batch.valid & ok,
+                    distance=batch.target_distance)
 
 
 def sample_levels(key, batch: Batch, allowed: tuple[int, ...]):
@@ -129,7 +131,11 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     planned_on = rewards.use_planned is not False and agent.config.uses_mind and scripted is None
 
     k_reset, k_run = jax.random.split(key)
-    ep = jax.vmap(make_episode)(episodes.scene, episodes.start_pose, episodes.target_xy)
+    if episodes.distance is None:  # solved here, at ~6 ms an episode (mindjax.data.targets solves them once)
+        ep = jax.vmap(make_episode)(episodes.scene, episodes.start_pose, episodes.target_xy)
+    else:
+        ep = Episode(jnp.asarray(episodes.start_pose, jnp.float32), jnp.asarray(episodes.target_xy, jnp.float32),
+                     episodes.distance)
     state = jax.vmap(env.reset)(jax.random.split(k_reset, B), episodes.scene, ep)
     q = agent.encode_question(params, episodes.tokens, episodes.token_mask)
 

@@ -96,8 +96,8 @@ class StageData:
     (seed, step): epoch e = step // len(loader) is a permutation drawn from fold_in(key, e)."""
 
     def __init__(self, ds: Dataset, batch_size: int, seed: int, box_class: bool = False, split: str = "train",
-                 questions: int = 0):
-        self.loader = Loader(ds, split, batch_size)
+                 questions: int = 0, target_fields: bool = False, progress: bool = False):
+        self.loader = Loader(ds, split, batch_size, target_fields=target_fields, progress=progress)
         self.split_name, self.dataset_fingerprint = split, dataset_fingerprint(ds)
         self.cache = None  # a FrozenCache (mindjax.train.cache): its rows are handed out as batch.cache
         if questions:
@@ -402,8 +402,9 @@ def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainCon
         state = dp.replicate(state)
         update = jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
         batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
-                            questions=scfg.questions)
-        val_batches = (StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val")
+                            questions=scfg.questions, target_fields=stage.rolls_out, progress=not quiet)
+        val_batches = (StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val",
+                                 target_fields=stage.rolls_out, progress=not quiet)
                        if _validates(stage, scfg) else None)
         # a finished stage (its budget reached, or stopped early on val) runs no update: no cache to build
         finished = step0 >= scfg.steps or (val_batches is not None and bool(jax.device_get(state.extra.val.stopped)))

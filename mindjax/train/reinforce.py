@@ -67,4 +67,4 @@ STAGE = Stage(name="reinforce", config=ReinforceStageConfig, trains=("navigator"
               needs=("perception", "vae", "imagery", "qa"), prepare=rl.prepare, loss=loss, Data=rl.Data, Extra=Extra,
               key_metric="return", init_from="bc", init_extra=init_extra,
               after_update=after_update, frames=lambda ctx: ctx.config.batch_size * ctx.config.max_actions,
-              prepare_config=rl.rollout_config)
+              prepare_config=rl.rollout_config, rolls_out=True)

@@ -147,6 +147,7 @@ class Stage:
     init_extra: Callable = _no_extra  # (ctx, params) -> Extra
     after_update: Callable = _no_after_update  # (ctx, extra, metrics, step) -> (Extra, more metrics)
     needs_box_classes: bool = False  # the batch carries each house's box classes (perception)
+    rolls_out: bool = False  # runs episodes: the batch carries the targets' distance fields (Batch.target_distance)
     # a metric of `loss` (called with key=None: deterministic) to maximise on the val split; the
     # loop then keeps the best parameters and stops early (StageConfig.val_every / patience).
     # Its Extra has a field `val`, a Validation record
