@@ -11,9 +11,11 @@ frozen models fresh from `Agent.init(key, stage.needed(variant))` (fresh weights
 does not depend on what the weights learned, but the episode lengths do, see below), and the
 batches from `StageData(ds, B, seed, target_fields=stage.rolls_out).batch_at(step)` (built before
 the clock starts; their cost is `loader_s`). A stage that rolls out episodes reads its targets'
-distance fields from the split's `mindjax.data.targets.TargetFields`, solved once per split and
-process before the first update (as run_stage does; `target_fields_s` and `target_fields_mb` in
-the a2c JSON), not inside every update.
+distance fields from the split's `mindjax.data.targets.TargetFields`, each solved once per split
+and process (in training, by the loader the first time a batch holds its target), not inside
+every update; here all of the split's are solved before the clock starts (`target_fields_s` and
+`target_fields_mb` in the a2c JSON), so the updates timed are those of a run that has seen its
+targets once (a later epoch, stage or seed of one experiment).
 
 a2c: one update = a rollout of T = a2c.max_actions lockstep steps of B envs (every env is
 stepped and rendered at every step; a finished episode stays frozen but is still computed) +
@@ -199,8 +201,11 @@ class Update:
         update, _ = make_update(stage, ctx)
         self.fn = jax.jit(update, donate_argnums=0)
         self.data = StageData(ds, batch, seed, box_class=stage.needs_box_classes, target_fields=stage.rolls_out)
-        # a stage that rolls out reads its targets' distance fields, solved once per split (as in run_stage)
+        # a stage that rolls out reads its targets' distance fields, each solved once per split and
+        # process (in the loader, the first time a batch holds it): all solved here, before the clock
         self.fields = target_fields(ds[self.data.split_name]) if stage.rolls_out else None
+        if self.fields is not None:
+            self.fields.solve()
         self.frames = stage.frames(ctx)
         self.step = 0
         self.metrics = []
@@ -363,7 +368,7 @@ def bench_a2c(variant, size, batch, ds, args, env_only: EnvOnly):
         "active_share": ep_len / T,
         "active_env_frames_per_s": fps * ep_len / T,
         "loader_s": statistics.median(loader),
-        "target_fields_s": u.fields.solve_s, "target_fields_mb": u.fields.fields.nbytes / 2**20,
+        "target_fields_s": u.fields.solve_s, "target_fields_mb": u.fields.nbytes / 2**20,
         "repeat_s": upd,
         "env_only_repeat_s": base["scan"],
         "env_step_py_repeat_s": base["per_call"],

@@ -11,7 +11,7 @@ import pytest
 
 import train_helpers as th
 from mindjax.data.loader import Loader
-from mindjax.data.targets import solve_target_fields, target_fields
+from mindjax.data.targets import TargetFields, solve_target_fields, target_fields
 from mindjax.sim.env import EnvConfig, EQAEnv, make_episode
 from mindjax.train.agent import Agent
 from mindjax.train.episodes import run_episodes, spawn_episodes
@@ -20,11 +20,16 @@ from mindjax.train.loop import camera_for
 
 def test_fields_are_the_rollouts_own_and_shared_by_a_target(ds):
     split = ds["train"]
-    fields = solve_target_fields(split)
+    lazy = TargetFields(split)
     sel = np.flatnonzero(split.selected)
+    first = lazy.gather(sel[:3])
+    assert lazy.solved.sum() == len(np.unique(lazy.row[sel[:3]])), "a field is solved when it is first asked for"
+    fields = solve_target_fields(split)
+    assert fields.solved.all()
+    np.testing.assert_array_equal(first, fields.gather(sel[:3]))
     q = split.questions
     keys = [(int(q["house"][i]), *map(float, q["target_pose"][i][:2])) for i in sel]
-    assert len(set(keys)) == len(fields.fields) < len(sel), "one field per distinct target, and some are shared"
+    assert len(set(keys)) == len(fields) < len(sel), "one field per distinct target, and some are shared"
     for a in range(len(sel)):
         for b in range(a + 1, len(sel)):
             assert (fields.row[sel[a]] == fields.row[sel[b]]) == (keys[a] == keys[b])
