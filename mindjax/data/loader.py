@@ -51,12 +51,13 @@ class Batch:
 class Loader:
     def __init__(self, dataset: Dataset, split: str, batch_size: int, drop_last: bool = False,
                  target_fields: bool = False, progress: bool = False):
-        """`target_fields`: batches carry `target_distance`, the split's target distance fields
-        (solved at the first batch, once per split and process; a progress bar if `progress`)."""
+        """`target_fields`: batches carry `target_distance`, their targets' distance fields (each
+        solved the first time a batch holds its target, once per split and process: a progress bar
+        if `progress` and many are solved at once)."""
         if not isinstance(batch_size, int) or batch_size <= 0:
             raise ValueError(f"batch_size must be a positive integer (got {batch_size!r})")
         self.split = dataset[split]
-        self.target_fields, self.progress = bool(target_fields), progress  # solved at the first batch
+        self.target_fields, self.progress = bool(target_fields), progress
         self.batch_size = batch_size
         self.drop_last = drop_last
         self.indices = np.flatnonzero(self.split.selected).astype(np.int32)
