@@ -86,7 +86,8 @@ def test_expert_replay_success_and_targets(ds):
 def test_spawns_are_poses_T_actions_before_the_arrival(ds):
     """Spawn T is the expert pose T actions before the path reaches the target's position (its last
     forward), so the final turns on the spot do not count and a T-10 spawn is not on the target."""
-    q = ds["train"].questions
+    own = ds["train"].questions["recovers"] < 0  # the questions' own paths
+    q = {k: v[own] for k, v in ds["train"].questions.items()}
     n, acts = q["n_actions"], q["actions"].astype(int)
     arrival = np.array([1 + np.flatnonzero(a[:k] == 0).max() if (a[:k] == 0).any() else 0
                         for a, k in zip(acts, n)])
@@ -121,6 +122,43 @@ def test_replay_in_the_env_independently(ds):
         obj = np.where(seg >= 0, np.asarray(scene.box_object)[np.clip(seg, 0, None)], -1)
         assert (obj == q["referent"][i]).mean() >= ds.config.min_visible
         assert bool(state.info["terminated"])
+
+
+def test_recovery_demonstrations(ds):
+    """The train split's recovery demonstrations: rows after its questions, one per question at
+    most, never selected, with their question's text, answer and target and an expert path of
+    their own from a pose recovery_range m from the viewpoint to it (replayed, with the stop);
+    the other splits have none. StageData(recovery=True) adds exactly the rows of its questions."""
+    from mindjax.train.loop import StageData
+
+    sp, cfg = ds["train"], ds.config
+    q = sp.questions
+    rec = np.flatnonzero(q["recovers"] >= 0)
+    own = q["recovers"][rec]
+    assert len(rec) >= 0.9 * len(sp), "nearly every question has one"
+    assert (rec >= len(q["type"]) - len(rec)).all() and len(set(own.tolist())) == len(own)
+    assert (q["recovers"][own] == -1).all() and not sp.selected[rec].any()
+    for f in ("house", "tokens", "answer", "referent", "subject", "room", "target_pose"):
+        assert np.array_equal(q[f][rec], q[f][own]), f
+    assert [sp.text[i] for i in rec] == [sp.text[i] for i in own]
+    d = np.linalg.norm(q["start_pose"][rec, :2] - q["target_pose"][rec, :2], axis=1)
+    lo, hi = cfg.recovery_range
+    assert ((d >= lo - 1e-5) & (d <= hi + 1e-5)).all()
+    assert not np.allclose(q["start_pose"][rec], q["start_pose"][own])
+    assert np.allclose(q["expert_poses"][rec, 0], q["start_pose"][rec])
+    n = q["n_actions"][rec]
+    assert (q["actions"][rec, n - 1] == 3).all() and (q["final_visible"][rec, 0] >= cfg.min_visible).all()
+    assert (np.linalg.norm(q["final_pose"][rec, :2] - q["target_pose"][rec, :2], axis=1) <= cfg.success_radius).all()
+    assert n.mean() < q["n_actions"][own].mean(), "they start near the target"
+    for s in ("val", "test"):
+        assert (ds[s].questions["recovers"] < 0).all()
+    plain = StageData(ds, 4, 0).loader.indices
+    both = StageData(ds, 4, 0, recovery=True).loader.indices
+    assert np.array_equal(np.sort(both), np.sort(np.r_[plain, rec[sp.selected[own]]]))
+    sub = StageData(ds, 4, 0, questions=20).loader.indices
+    sub_both = StageData(ds, 4, 0, questions=20, recovery=True).loader.indices
+    assert np.array_equal(np.sort(sub_both), np.sort(np.r_[sub, np.flatnonzero(np.isin(q["recovers"], sub))]))
+    assert len(sub_both) > len(sub)
 
 
 def _scene(sp):
@@ -210,7 +248,7 @@ def test_unknown_version_and_missing_manifest(tiny, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("version,why", [(1, "old greedy expert"), (2, "count the final turns on the spot"),
-                                         (3, "outside the question's room")])
+                                         (3, "outside the question's room"), (4, "no recovery demonstrations")])
 def test_old_format_versions_are_refused_with_a_regenerate_message(tiny, tmp_path, capsys, version, why):
     """A dataset of format version 1 (the old greedy expert's paths), 2 (spawns counted from the
     stop) or 3 (viewpoints that could lie past a doorway) is refused by name and version with the reason and the command that regenerates it;
@@ -316,5 +354,6 @@ def test_balancing_off_keeps_the_pool(tmp_path):
     m = generate(out, preset("tiny", n_houses=3, balance=False), seed=5, progress=False)
     ds = load_dataset(out)
     for s in SPLITS:
-        assert len(ds[s]) == len(ds[s].text) == m["counts"]["questions"][s]
+        recovery = int((ds[s].questions["recovers"] >= 0).sum())
+        assert len(ds[s]) == len(ds[s].text) - recovery == m["counts"]["questions"][s]
     assert dataset_stats(ds)["balance"] is False

@@ -372,7 +372,7 @@ def test_bc_curriculum_in_a_run(tiny, mind_run, tmp_path):
 
 
 @pytest.mark.parametrize("stage", STAGES)
-def test_each_update_compiles_once(tiny, mind_run, tmp_path, stage):
+def test_each_update_compiles_once(tiny, ds, mind_run, tmp_path, stage):
     """A few updates of each stage through build_stage and the generic loop (qa validating after
     every update, so the early-stopping record it writes into the state comes back into the next
     update): the jitted update was traced and compiled once, and never again in steady state."""
@@ -384,6 +384,14 @@ def test_each_update_compiles_once(tiny, mind_run, tmp_path, stage):
     with build_stage(stage, tiny, str(tmp_path / "run"), cfg, steps=steps, init_from=mind_run) as built:
         entry = train_stage(built, quiet=True)
     assert entry["final_step"] == steps
+    # bc alone trains on the recovery demonstrations too (tests/test_data_dataset.py)
+    q = ds["train"].questions
+    recovery = np.flatnonzero(np.isin(q["recovers"], np.flatnonzero(ds["train"].selected)))
+    held = set(built.batches.loader.indices.tolist())
+    if stage == "bc":
+        assert len(recovery) and set(recovery.tolist()) <= held
+    else:
+        assert not set(recovery.tolist()) & held
     update, ctx, scfg = built.update, built.ctx, built.ctx.config
     for part in (update.program, update.prepare):  # (RL stages: the rollout is a program of its own)
         n = part._cache_size() if part is not None else 1

@@ -7,7 +7,8 @@ import dataclasses
 from mindjax import checks
 from mindjax.scenes.config import HouseConfig
 
-FORMAT_VERSION = 4  # 4: viewpoints inside the question's room (3: could be past a doorway; 2: spawns from the stop; 1: greedy expert)
+FORMAT_VERSION = 5  # 5: recovery demonstrations (4: viewpoints inside the question's room; 3: could be past a doorway;
+#   2: spawns from the stop; 1: greedy expert)
 SPLITS = ("train", "val", "test")
 
 
@@ -28,10 +29,14 @@ class DataConfig:
     min_answers: int = 2  # balancing drops question texts with fewer distinct answers
     balance_types: tuple[str, ...] = ("location", "preposition")  # types re-sampled by balancing
     max_questions: int = 0  # keep at most this many balanced questions in all (0: no cap)
+    # recovery demonstrations (train split): per question, this many more expert paths to its target
+    # viewpoint, each from a random pose (any heading) whose position lies recovery_range m from it
+    recovery_demos: int = 1
+    recovery_range: tuple[float, float] = (0.25, 3.0)
 
     def __post_init__(self):
         checks.positive_int(self, "n_houses", "max_actions", "frame_size", "candidates", "min_answers")
-        checks.non_negative_int(self, "max_per_type", "max_questions")
+        checks.non_negative_int(self, "max_per_type", "max_questions", "recovery_demos")
         if self.n_houses < 3:
             checks.bad(self, "n_houses", "needs at least 3 houses (one per split)")
         fr = self.split_fractions
@@ -47,6 +52,9 @@ class DataConfig:
         lo, hi = self.view_range
         if not 0 <= lo < hi:
             checks.bad(self, "view_range", "must be (lo, hi) with 0 <= lo < hi")
+        lo, hi = self.recovery_range
+        if not 0 <= lo < hi:
+            checks.bad(self, "recovery_range", "must be (lo, hi) with 0 <= lo < hi")
         if not self.success_radius > 0:
             checks.bad(self, "success_radius", "must be positive")
         checks.boolean(self, "balance")

@@ -151,15 +151,10 @@ def process_house(cfg: DataConfig, seed: int, index: int) -> dict:
                        for _ in kept]).astype(np.float32)
     targets = np.stack([view[q.targets][0] for q in kept])
     path = demo.demonstrate(scene, starts, targets)
-    # where the physics took the agent: the demonstration carried the actions out from the start
-    # (replaying them again gave bitwise the same poses, at the cost of a second rollout)
-    final = path["poses"][:, -1]
     a = np.asarray([q.targets[0] for q in kept])
     b = np.asarray([q.targets[1] if len(q.targets) > 1 else -1 for q in kept])
-    fvis = demo.visibility(scene, final, a, b)
-    seen = (fvis[:, 0] >= cfg.min_visible) & ((b < 0) | (fvis[:, 1] >= cfg.min_visible))
-    near = np.linalg.norm(final[:, :2] - targets[:, :2], axis=1) <= cfg.success_radius
-    ok = path["stopped"] & seen & near
+    ok, fvis = _replayed(demo, cfg, scene, path, targets, a, b)
+    final = path["poses"][:, -1]
     counts["expert_attempts"] = len(kept)
     counts["expert_failed"] = int((~ok).sum())
     counts["expert_no_path"] = int((~path["stopped"]).sum())
@@ -190,8 +185,64 @@ def process_house(cfg: DataConfig, seed: int, index: int) -> dict:
         "spawn_d0": path["spawn_d0"][sel].astype(np.float32).reshape(-1, 3),
         "d_start": path["d_start"][sel].astype(np.float32),
     }
+    if cfg.recovery_demos and split_of_houses(cfg, seed)[index] == "train":
+        out["recovery"] = _recovery_demos(demo, cfg, scene, centers, rng, targets[sel], a[sel], b[sel], n_turns, turn)
+        counts["recovery_attempts"] = cfg.recovery_demos * len(sel)
+        counts["recovery_failed"] = counts["recovery_attempts"] - len(out["recovery"]["recovers"])
     out["counts"] = dict(counts)
     return out
+
+
+def _replayed(demo, cfg: DataConfig, scene, path: dict, targets, a, b):
+    """Which demonstrations stand: the expert stopped, within success_radius of its viewpoint, with
+    the referent(s) in view. The poses are where the physics took the agent (the demonstration
+    carried the actions out from the start; replaying them again gave bitwise the same poses).
+    Returns (ok (N,), the final frames' visibility (N, 2))."""
+    final = path["poses"][:, -1]
+    fvis = demo.visibility(scene, final, a, b)
+    seen = (fvis[:, 0] >= cfg.min_visible) & ((b < 0) | (fvis[:, 1] >= cfg.min_visible))
+    near = np.linalg.norm(final[:, :2] - targets[:, :2], axis=1) <= cfg.success_radius
+    return path["stopped"] & seen & near, fvis
+
+
+def _recovery_demos(demo, cfg: DataConfig, scene, centers, rng, targets, a, b, n_turns, turn) -> dict:
+    """`cfg.recovery_demos` more expert paths per question to its viewpoint (targets (N, 3)), each
+    from a free cell recovery_range m from it with a random heading: the states a navigator reaches
+    when it walks past, turns away or stops short (what DART's noise-injected demonstrations show;
+    an expert path shows only the states on its own way in), each with the way back and the stop.
+    Returns the standing ones: "recovers" (which question, 0 .. N-1) and the path fields of a
+    question (mindjax.data.storage._RECOVERY_OWN)."""
+    L = cfg.max_actions
+    lo, hi = cfg.recovery_range
+    owner, starts = [], []
+    for i in np.repeat(np.arange(len(targets)), cfg.recovery_demos):
+        d = np.linalg.norm(centers - targets[i, :2], axis=1)
+        near = np.flatnonzero((d >= lo) & (d <= hi))
+        if len(near):
+            owner.append(i)
+            starts.append(np.r_[centers[near[rng.integers(len(near))]], (rng.integers(n_turns) - n_turns // 2) * turn])
+    empty = {"recovers": np.zeros(0, np.int32), "start_pose": np.zeros((0, 3), np.float32),
+             "actions": np.zeros((0, L), np.int8), "n_actions": np.zeros(0, np.int32),
+             "expert_poses": np.zeros((0, L + 1, 3), np.float32), "final_pose": np.zeros((0, 3), np.float32),
+             "final_visible": np.zeros((0, 2), np.float32), "spawn_pose": np.zeros((0, 3, 3), np.float32),
+             "spawn_valid": np.zeros((0, 3), bool), "spawn_d0": np.zeros((0, 3), np.float32),
+             "d_start": np.zeros(0, np.float32)}
+    if not owner:
+        return empty
+    owner, starts = np.asarray(owner), np.asarray(starts, np.float32)
+    path = demo.demonstrate(scene, starts, targets[owner])
+    ok, fvis = _replayed(demo, cfg, scene, path, targets[owner], a[owner], b[owner])
+    k = np.flatnonzero(ok)
+    return {"recovers": owner[k].astype(np.int32), "start_pose": starts[k],
+            "actions": path["actions"][k].astype(np.int8).reshape(-1, L),
+            "n_actions": path["n_actions"][k].astype(np.int32),
+            "expert_poses": path["poses"][k].astype(np.float32).reshape(-1, L + 1, 3),
+            "final_pose": path["poses"][k, -1].astype(np.float32).reshape(-1, 3),
+            "final_visible": fvis[k].astype(np.float32).reshape(-1, 2),
+            "spawn_pose": path["spawn_pose"][k].astype(np.float32).reshape(-1, 3, 3),
+            "spawn_valid": path["spawn_valid"][k].astype(bool).reshape(-1, 3),
+            "spawn_d0": path["spawn_d0"][k].astype(np.float32).reshape(-1, 3),
+            "d_start": path["d_start"][k].astype(np.float32)}
 
 
 # ---------------------------------------------------------------------------

@@ -51,6 +51,14 @@ def dataset_stats(ds: Dataset | str) -> dict:
               for s in SPLITS}
     sel = lambda f: np.concatenate([ds[s].questions[f][ds[s].selected] for s in SPLITS])  # noqa: E731
     sel_len = sel("n_actions")
+    recovery = {}
+    for s in SPLITS:
+        q = ds[s].questions
+        r = np.isin(q["recovers"], np.flatnonzero(ds[s].selected))
+        if r.any():
+            start = np.linalg.norm(q["start_pose"][r, :2] - q["target_pose"][r, :2], axis=1)
+            recovery[s] = {"demos": int(r.sum()), "mean_length": round(float(q["n_actions"][r].mean()), 3),
+                           "start_distance_q10_q50_q90": [round(float(np.percentile(start, p)), 3) for p in (10, 50, 90)]}
     return {
         "path": ds.path,
         "format_version": ds.manifest["format_version"],
@@ -68,6 +76,8 @@ def dataset_stats(ds: Dataset | str) -> dict:
                                "mean_selected": round(float(sel_len.mean()), 3) if len(sel_len) else None},
         "expert_path_shape": path_shape(sel("actions"), sel_len),
         "spawn_d0": spawn_distances(sel("spawn_d0"), sel("spawn_valid")),
+        # behaviour cloning's extra paths: the selected questions' recovery demonstrations, per split
+        "recovery_demos": recovery,
         "dropped": rep["dropped"],
     }
 
@@ -104,6 +114,13 @@ def format_stats(st: dict) -> str:
     for lvl, r in st["spawn_d0"].items():
         lines.append(f"  {lvl}: " + (f"{r['q10']} / {r['q50']} / {r['q90']}, {r['within_0.3m']} (n {r['n']})"
                                      if r["n"] else "no spawns"))
+    lines += ["", "recovery demonstrations (expert paths back to the target from poses near it; bc's):"]
+    for s, r in st["recovery_demos"].items():
+        lo, mid, hi = r["start_distance_q10_q50_q90"]
+        lines.append(f"  {s}: {r['demos']}, mean {r['mean_length']} actions, starting {lo} / {mid} / {hi} m "
+                     "(q10 / q50 / q90, straight line) from the viewpoint")
+    if not st["recovery_demos"]:
+        lines.append("  none")
     d = st["dropped"]
     lines += ["", f"dropped: no viewpoint {d['no_viewpoint']}, expert failed {d['expert_failed']}, "
                   f"balancing {d['balancing']}; path too short for " +

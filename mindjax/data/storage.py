@@ -1,4 +1,4 @@
-"""The on-disk dataset format (version 3).
+"""The on-disk dataset format (version 5).
 
     DIR/manifest.json          format_version, generator config, seed, counts, sha256 + size of every file
     DIR/vocab.json             question and answer vocabularies
@@ -6,14 +6,18 @@
     DIR/report.json            balancing, blindfold accuracy, path lengths, dropped counts
     DIR/<split>/scene_*.npy    the split's houses as stacked SceneArrays fields (H, ...)
     DIR/<split>/house_seed.npy
-    DIR/<split>/q_*.npy        its questions (Q, ...): tokens, answers, targets, expert actions and poses, spawns
-    DIR/<split>/questions.json question texts and answers, readable
+    DIR/<split>/q_*.npy        its rows (Q, ...): tokens, answers, targets, expert actions and poses, spawns
+    DIR/<split>/questions.json the rows' question texts and answers, readable
 
-Version 3 holds the minimum-action expert's paths (mindjax.sim.expert) and spawns T actions
-before each path reaches the target's position (`mindjax.data.expert.spawn_index`). A version-2
-dataset (spawns counted from the stop, the final turns on the spot included) and a version-1
-dataset (the old greedy expert's zig-zag paths) are refused with the command that regenerates
-them. Frames are not stored; re-render them from
+The paths are the minimum-action expert's (mindjax.sim.expert); spawns lie T actions before a path
+reaches the target's position (`mindjax.data.expert.spawn_index`); viewpoints lie inside the
+question's room (since version 4). Version 5 adds the train split's *recovery demonstrations*:
+rows after the questions', one per question (`DataConfig.recovery_demos`), each with its
+question's text, answer and target and an expert path of its own from a random pose near the
+viewpoint (`recovery_range`), `recovers` = its question's row (-1 on a question's own row). They
+are never selected (`Split.selected`, `len(split)`: the questions); behaviour cloning adds them
+(`StageData(recovery=True)`). Older versions are refused with the reason and the command that
+regenerates them (RETIRED_VERSIONS). Frames are not stored; re-render them from
 poses with `mindjax.sim.camera.render`.
 Every file is written with plain `np.save` / sorted JSON, so a generation
 writes the same bytes every time. `load_dataset` checks the manifest and every
@@ -37,7 +41,7 @@ from mindjax.data.questions import QUESTION_TYPES
 from mindjax.data.vocab import ANSWER_VOCAB, MAX_QUESTION_TOKENS, QUESTION_VOCAB
 
 MANIFEST = "manifest.json"
-KNOWN_VERSIONS = (4,)
+KNOWN_VERSIONS = (5,)
 # versions this mindjax once wrote but no longer reads, and why
 RETIRED_VERSIONS = {1: "its expert paths come from the old greedy expert (zig-zag walks that turn to the "
                        "viewpoint's heading in place at the end); version 2 holds minimum-action paths",
@@ -46,12 +50,14 @@ RETIRED_VERSIONS = {1: "its expert paths come from the old greedy expert (zig-za
                        "the target's position",
                     3: "some of its target viewpoints lie outside the question's room (just past a doorway), "
                        "where even the expert's in-room metrics r_T and r_e are 0; version 4 draws them "
-                       "inside the room"}
+                       "inside the room",
+                    4: "it holds no recovery demonstrations (expert paths from poses near the target, off the "
+                       "expert's own way in), which behaviour cloning trains on since version 5"}
 SCENE_FIELDS = ("box_center", "box_half", "box_rgba", "box_is_wall", "box_object", "box_mask", "room_rect",
                 "room_type", "room_mask", "bounds", "wall_height", "free", "grid_origin", "cell_size", "n_boxes")
 QUESTION_FIELDS = ("house", "type", "tokens", "answer", "referent", "subject", "room", "target_pose",
                    "target_visible", "start_pose", "actions", "n_actions", "expert_poses", "final_pose",
-                   "final_visible", "spawn_pose", "spawn_valid", "spawn_d0", "d_start", "balanced")
+                   "final_visible", "spawn_pose", "spawn_valid", "spawn_d0", "d_start", "balanced", "recovers")
 
 
 class DatasetError(ValueError):
@@ -80,7 +86,7 @@ def _empty_questions(L):
               "expert_poses": ((0, L + 1, 3), np.float32), "final_pose": ((0, 3), np.float32),
               "final_visible": ((0, 2), np.float32), "spawn_pose": ((0, 3, 3), np.float32),
               "spawn_valid": ((0, 3), bool), "spawn_d0": ((0, 3), np.float32), "d_start": ((0,), np.float32),
-              "balanced": ((0,), bool)}
+              "balanced": ((0,), bool), "recovers": ((0,), np.int32)}
     return {k: np.zeros(s, d) for k, (s, d) in shapes.items()}
 
 
@@ -139,20 +145,25 @@ def write_dataset(out: str, cfg: DataConfig, seed: int, results: list, house_spl
                                             for r, _ in parts])
                 elif k == "balanced":
                     qs[k] = np.concatenate([b for _, b in parts])
+                elif k == "recovers":
+                    continue  # _with_recovery_rows
                 else:
                     qs[k] = np.concatenate([r["questions"][k] for r, _ in parts]).astype(qs[k].dtype)
             for r, _ in parts:
                 texts += r["questions"]["text"]
                 answers += r["questions"]["answer_text"]
+            qs, texts, answers = _with_recovery_rows(qs, texts, answers, parts)
         for k, v in qs.items():
             np.save(os.path.join(out, split, f"q_{k}.npy"), v)
             files.append(f"{split}/q_{k}.npy")
         _json_dump(os.path.join(out, split, "questions.json"), {"text": texts, "answer": answers})
         files.append(f"{split}/questions.json")
-        sel = qs["balanced"] if cfg.balance else np.ones(len(texts), bool)
+        sel = (qs["balanced"] if cfg.balance else np.ones(len(texts), bool)) & (qs["recovers"] < 0)
+        counts["recovery_demos"] = counts.get("recovery_demos", {})
+        counts["recovery_demos"][split] = int(np.isin(qs["recovers"], np.flatnonzero(sel)).sum())
         counts["houses"][split] = len(hs)
         counts["questions"][split] = int(sel.sum())
-        counts["questions_pool"][split] = len(texts)
+        counts["questions_pool"][split] = int((qs["recovers"] < 0).sum())
         counts["per_type"][split] = {t: int(((qs["type"] == i) & sel).sum()) for i, t in enumerate(QUESTION_TYPES)}
         for r in hs:
             houses_json.append({"index": r["index"], "seed": r["seed"], "split": split, "fingerprint": r["fingerprint"],
@@ -176,6 +187,37 @@ def write_dataset(out: str, cfg: DataConfig, seed: int, results: list, house_spl
     }
     _json_dump(os.path.join(out, MANIFEST), manifest)
     return manifest
+
+
+# what a recovery demonstration's row takes from the question it recovers; the rest is its own path
+_RECOVERY_COPIES = ("house", "type", "tokens", "answer", "referent", "subject", "room", "target_pose", "target_visible")
+_RECOVERY_OWN = ("start_pose", "actions", "n_actions", "expert_poses", "final_pose", "final_visible", "spawn_pose",
+                 "spawn_valid", "spawn_d0", "d_start")
+
+
+def _with_recovery_rows(qs: dict, texts: list, answers: list, parts: list):
+    """Append the split's recovery demonstrations (`mindjax.data.generate`) after its questions: one
+    row each, `recovers` = the row of its question (-1 on a question's own row), never balanced
+    (selected): its question's text, answer and target, its own path (and spawns along it)."""
+    n = len(qs["type"])
+    qs["recovers"] = np.full(n, -1, np.int32)
+    base, own, rows = 0, {k: [] for k in _RECOVERY_OWN}, []
+    for r, _ in parts:
+        rec = r.get("recovery")
+        if rec is not None and len(rec["recovers"]):
+            rows.append(base + rec["recovers"])
+            for k in _RECOVERY_OWN:
+                own[k].append(rec[k])
+        base += len(r["questions"]["text"])
+    if not rows:
+        return qs, texts, answers
+    idx = np.concatenate(rows).astype(np.int32)
+    m = len(idx)
+    add = {k: qs[k][idx] for k in _RECOVERY_COPIES}
+    add.update({k: np.concatenate(v).astype(qs[k].dtype) for k, v in own.items()})
+    add.update(balanced=np.zeros(m, bool), recovers=idx)
+    qs = {k: np.concatenate([v, add[k]]).astype(v.dtype) for k, v in qs.items()}
+    return qs, texts + [texts[i] for i in idx], answers + [answers[i] for i in idx]
 
 
 def _report(out, cfg, results, text, ans, types, splits, bal, selected) -> dict:
@@ -332,6 +374,6 @@ def load_dataset(path: str, verify_files: bool = True) -> Dataset:
         scenes = {f: _load_npy(os.path.join(d, f"scene_{f}.npy")) for f in SCENE_FIELDS}
         qs = {f: _load_npy(os.path.join(d, f"q_{f}.npy")) for f in QUESTION_FIELDS}
         qj = _load_json(os.path.join(d, "questions.json"))
-        sel = qs["balanced"] if cfg.balance else np.ones(len(qs["type"]), bool)
+        sel = (qs["balanced"] if cfg.balance else np.ones(len(qs["type"]), bool)) & (qs["recovers"] < 0)
         splits[s] = Split(s, scenes, _load_npy(os.path.join(d, "house_seed.npy")), qs, qj["text"], qj["answer"], sel)
     return Dataset(path, m, cfg, splits, _load_json(os.path.join(path, "report.json")), vocab)

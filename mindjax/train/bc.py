@@ -27,6 +27,13 @@ segment, and warms its planner up along the expert path at evaluation; here eval
 the agent fresh, and BC trains what evaluation asks. `stop_recall` logs how often the navigator
 itself would stop where the expert stops.
 
+With `recovery_demos` (the default), the split's recovery demonstrations (dataset format 5,
+`mindjax.data.generate`) are segments' paths too, each a row of the epoch beside its question's:
+the expert's way back and stop from a random pose near the target (0.25-3 m, any heading), the
+states a cloned navigator reaches once it walks past or turns away there, which the expert's own
+paths never show (DART's point, Laskey et al. 2017: noise-injected demonstrations; these widen
+the states directly instead).
+
 The planner is supervised at its steps (cross-entropy with the expert action), the controller
 where it is asked (continue = the expert repeats the action). Both losses use *inflection
 weighting* (Wijmans et al., CVPR 2019): a step whose expert action differs from the previous one
@@ -58,6 +65,7 @@ class BCStageConfig(StageConfig):
     master_accuracy: float = 0.9  # mastered: teacher-forced greedy action accuracy over a check window
     check_every: int = 20  # updates per mastery check (the accuracy is averaged over them)
     level_patience: int = 0  # > 0: a level held for this many checks advances anyway (0: mastery only)
+    recovery_demos: bool = True  # train on the split's recovery demonstrations too (dataset format 5)
 
     def __post_init__(self):
         super().__post_init__()
@@ -67,6 +75,7 @@ class BCStageConfig(StageConfig):
             checks.bad(self, "master_accuracy", "must lie in (0, 1]")
         checks.one_of(self, "spawn", ("uniform", "level"))
         checks.number(self, "inflection_weight")
+        checks.boolean(self, "recovery_demos")
 
 
 class Data(NamedTuple):  # time-major (W, B, ...) segments

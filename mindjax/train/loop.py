@@ -96,7 +96,9 @@ class StageData:
     (seed, step): epoch e = step // len(loader) is a permutation drawn from fold_in(key, e)."""
 
     def __init__(self, ds: Dataset, batch_size: int, seed: int, box_class: bool = False, split: str = "train",
-                 questions: int = 0, target_fields: bool = False, progress: bool = False):
+                 questions: int = 0, target_fields: bool = False, progress: bool = False, recovery: bool = False):
+        """`questions` > 0: a seeded subset of that many of the split's questions; `recovery`: their
+        recovery demonstrations too (rows of their own, `mindjax.data.storage`: behaviour cloning's)."""
         self.loader = Loader(ds, split, batch_size, target_fields=target_fields, progress=progress)
         self.split_name, self.dataset_fingerprint = split, dataset_fingerprint(ds)
         self.cache = None  # a FrozenCache (mindjax.train.cache): its rows are handed out as batch.cache
@@ -106,6 +108,9 @@ class StageData:
                                  f"fewer than the {questions} asked for")
             subset = np.random.default_rng(12345).permutation(self.loader.indices)[:questions]
             self.loader.indices = np.sort(subset).astype(np.int32)
+        if recovery:
+            rec = np.flatnonzero(np.isin(self.loader.split.questions["recovers"], self.loader.indices))
+            self.loader.indices = np.sort(np.r_[self.loader.indices, rec]).astype(np.int32)
         self.key = jax.random.fold_in(jax.random.key(seed), 7)
         self._order = (None, None)
         self.box_class = None
@@ -402,7 +407,8 @@ def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainCon
         state = dp.replicate(state)
         update = jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
         batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
-                            questions=scfg.questions, target_fields=stage.rolls_out, progress=not quiet)
+                            questions=scfg.questions, target_fields=stage.rolls_out, progress=not quiet,
+                            recovery=bool(getattr(scfg, "recovery_demos", False)))
         val_batches = (StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val",
                                  target_fields=stage.rolls_out, progress=not quiet)
                        if _validates(stage, scfg) else None)
