@@ -221,14 +221,11 @@ def _recovery_demos(demo, cfg: DataConfig, scene, centers, rng, targets, a, b, n
         if len(near):
             owner.append(i)
             starts.append(np.r_[centers[near[rng.integers(len(near))]], (rng.integers(n_turns) - n_turns // 2) * turn])
-    empty = {"recovers": np.zeros(0, np.int32), "start_pose": np.zeros((0, 3), np.float32),
-             "actions": np.zeros((0, L), np.int8), "n_actions": np.zeros(0, np.int32),
-             "expert_poses": np.zeros((0, L + 1, 3), np.float32), "final_pose": np.zeros((0, 3), np.float32),
-             "final_visible": np.zeros((0, 2), np.float32), "spawn_pose": np.zeros((0, 3, 3), np.float32),
-             "spawn_valid": np.zeros((0, 3), bool), "spawn_d0": np.zeros((0, 3), np.float32),
-             "d_start": np.zeros(0, np.float32)}
     if not owner:
-        return empty
+        from mindjax.data.storage import _RECOVERY_OWN, _empty_questions
+
+        empty = _empty_questions(L)
+        return {k: empty[k] for k in ("recovers",) + _RECOVERY_OWN}
     owner, starts = np.asarray(owner), np.asarray(starts, np.float32)
     path = demo.demonstrate(scene, starts, targets[owner])
     ok, fvis = _replayed(demo, cfg, scene, path, targets[owner], a[owner], b[owner])
