@@ -6,7 +6,7 @@ import numpy as np
 
 from mindjax.data.config import SPLITS
 from mindjax.data.questions import QUESTION_TYPES
-from mindjax.data.storage import Dataset, load_dataset
+from mindjax.data.storage import Dataset, load_dataset, recovery_rows
 
 
 def path_shape(actions, n_actions) -> dict:
@@ -54,10 +54,10 @@ def dataset_stats(ds: Dataset | str) -> dict:
     recovery = {}
     for s in SPLITS:
         q = ds[s].questions
-        r = np.isin(q["recovers"], np.flatnonzero(ds[s].selected))
-        if r.any():
+        r = recovery_rows(q["recovers"], ds[s].selected)
+        if len(r):
             start = np.linalg.norm(q["start_pose"][r, :2] - q["target_pose"][r, :2], axis=1)
-            recovery[s] = {"demos": int(r.sum()), "mean_length": round(float(q["n_actions"][r].mean()), 3),
+            recovery[s] = {"demos": len(r), "mean_length": round(float(q["n_actions"][r].mean()), 3),
                            "start_distance_q10_q50_q90": [round(float(np.percentile(start, p)), 3) for p in (10, 50, 90)]}
     return {
         "path": ds.path,

@@ -160,7 +160,7 @@ def write_dataset(out: str, cfg: DataConfig, seed: int, results: list, house_spl
         files.append(f"{split}/questions.json")
         sel = (qs["balanced"] if cfg.balance else np.ones(len(texts), bool)) & (qs["recovers"] < 0)
         counts["recovery_demos"] = counts.get("recovery_demos", {})
-        counts["recovery_demos"][split] = int(np.isin(qs["recovers"], np.flatnonzero(sel)).sum())
+        counts["recovery_demos"][split] = len(recovery_rows(qs["recovers"], sel))
         counts["houses"][split] = len(hs)
         counts["questions"][split] = int(sel.sum())
         counts["questions_pool"][split] = int((qs["recovers"] < 0).sum())
@@ -193,6 +193,15 @@ def write_dataset(out: str, cfg: DataConfig, seed: int, results: list, house_spl
 _RECOVERY_COPIES = ("house", "type", "tokens", "answer", "referent", "subject", "room", "target_pose", "target_visible")
 _RECOVERY_OWN = ("start_pose", "actions", "n_actions", "expert_poses", "final_pose", "final_visible", "spawn_pose",
                  "spawn_valid", "spawn_d0", "d_start")
+
+
+def recovery_rows(recovers: np.ndarray, rows) -> np.ndarray:
+    """The rows (indices) of the recovery demonstrations of question rows `rows` (indices or a
+    boolean mask over the split), given the split's `recovers` field."""
+    rows = np.asarray(rows)
+    if rows.dtype == bool:
+        rows = np.flatnonzero(rows)
+    return np.flatnonzero(np.isin(recovers, rows))
 
 
 def _with_recovery_rows(qs: dict, texts: list, answers: list, parts: list):

@@ -37,7 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from mindjax.data.loader import Loader
-from mindjax.data.storage import MANIFEST, Dataset, load_dataset
+from mindjax.data.storage import MANIFEST, Dataset, load_dataset, recovery_rows
 from mindjax.models.perception import box_classes
 from mindjax.scenes.house import generate_house
 from mindjax.sim.camera import CameraConfig
@@ -109,7 +109,7 @@ class StageData:
             subset = np.random.default_rng(12345).permutation(self.loader.indices)[:questions]
             self.loader.indices = np.sort(subset).astype(np.int32)
         if recovery:
-            rec = np.flatnonzero(np.isin(self.loader.split.questions["recovers"], self.loader.indices))
+            rec = recovery_rows(self.loader.split.questions["recovers"], self.loader.indices)
             self.loader.indices = np.sort(np.r_[self.loader.indices, rec]).astype(np.int32)
         self.key = jax.random.fold_in(jax.random.key(seed), 7)
         self._order = (None, None)
