@@ -86,6 +86,13 @@ def test_curriculum_runs_under_vmap():
     np.testing.assert_array_equal(mastered, [False, True, True])
 
 
+@pytest.mark.parametrize("share", [1.0, -0.1, "half", True])
+def test_bc_recovery_share_out_of_range_names_the_field(share):
+    with pytest.raises(ValueError, match="BCStageConfig.recovery_share"):
+        BCStageConfig(recovery_share=share)
+    BCStageConfig(recovery_share=0)
+
+
 def test_curriculum_patience_advances_a_level_held_too_long():
     cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.9, check_every=2, level_patience=3)
     upd = jax.jit(lambda extra, acc, step: curriculum_update(extra, acc, step, cfg, 200))

@@ -27,8 +27,9 @@ segment, and warms its planner up along the expert path at evaluation; here eval
 the agent fresh, and BC trains what evaluation asks. `stop_recall` logs how often the navigator
 itself would stop where the expert stops.
 
-With `recovery_demos` (the default), the split's recovery demonstrations (dataset format 5,
-`mindjax.data.generate`) are segments' paths too, each a row of the epoch beside its question's:
+With `recovery_share` > 0, the split's recovery demonstrations (dataset format 5,
+`mindjax.data.generate`) are segments' paths too, that share of every epoch's rows (a subset of
+them drawn afresh each epoch, beside every question; 0.5 takes them all, one per question):
 the expert's way back and stop from a random pose near the target (0.25-3 m, any heading), the
 states a cloned navigator reaches once it walks past or turns away there, which the expert's own
 paths never show (DART's point, Laskey et al. 2017: noise-injected demonstrations; these widen
@@ -65,7 +66,7 @@ class BCStageConfig(StageConfig):
     master_accuracy: float = 0.9  # mastered: teacher-forced greedy action accuracy over a check window
     check_every: int = 20  # updates per mastery check (the accuracy is averaged over them)
     level_patience: int = 0  # > 0: a level held for this many checks advances anyway (0: mastery only)
-    recovery_demos: bool = True  # train on the split's recovery demonstrations too (dataset format 5)
+    recovery_share: float = 0.5  # share of each epoch's rows that are recovery demonstrations (format 5; 0: none)
 
     def __post_init__(self):
         super().__post_init__()
@@ -75,7 +76,9 @@ class BCStageConfig(StageConfig):
             checks.bad(self, "master_accuracy", "must lie in (0, 1]")
         checks.one_of(self, "spawn", ("uniform", "level"))
         checks.number(self, "inflection_weight")
-        checks.boolean(self, "recovery_demos")
+        checks.number(self, "recovery_share", allow_zero=True)
+        if not self.recovery_share < 1:
+            checks.bad(self, "recovery_share", "must lie in [0, 1) (0.5: all of them, one per question)")
 
 
 class Data(NamedTuple):  # time-major (W, B, ...) segments
