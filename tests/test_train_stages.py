@@ -93,6 +93,28 @@ def test_bc_recovery_share_out_of_range_names_the_field(share):
     BCStageConfig(recovery_share=0)
 
 
+@pytest.mark.parametrize("schedule", ["constant", "cosine"])
+def test_stage_learning_rate_schedule(schedule):
+    """make_optimizer's step size at update t: lr throughout, or lr (1 + cos(pi t / steps)) / 2 with
+    "cosine" (Adam's first step on a constant gradient moves each parameter by the step size)."""
+    from mindjax.train.stage import StageConfig, make_optimizer
+
+    cfg = StageConfig(lr=0.01, steps=10, grad_clip=1e6, lr_schedule=schedule)
+    opt = make_optimizer(cfg)
+    p = {"w": jnp.zeros(3)}
+    st = opt.init(p)
+    g = {"w": jnp.ones(3)}
+    moved = []
+    for _ in range(10):
+        u, st = opt.update(g, st, p)
+        moved.append(-float(u["w"][0]))
+    t = np.arange(10)
+    want = np.full(10, 0.01) if schedule == "constant" else 0.01 * (1 + np.cos(np.pi * t / 10)) / 2
+    np.testing.assert_allclose(moved, want, rtol=1e-4, atol=1e-9)
+    with pytest.raises(ValueError, match="StageConfig.lr_schedule"):
+        StageConfig(lr_schedule="linear")
+
+
 def test_curriculum_patience_advances_a_level_held_too_long():
     cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.9, check_every=2, level_patience=3)
     upd = jax.jit(lambda extra, acc, step: curriculum_update(extra, acc, step, cfg, 200))

@@ -60,6 +60,7 @@ class StageConfig:
     split: str = "train"  # the questions trained on (the few-shot experiment trains on "val")
     questions: int = 0  # train on the first N questions of a fixed (seed-free) shuffle of the split; 0: all
     cache: bool = True  # stages with frozen inputs compute them once (mindjax.train.cache); False: every update
+    lr_schedule: str = "constant"  # "cosine": lr decays to 0 over the stage's `steps` updates (SGDR's, no restarts)
 
     def __post_init__(self):
         checks.positive_int(self, "steps", "batch_size", "log_every", "checkpoint_every")
@@ -67,6 +68,7 @@ class StageConfig:
         checks.one_of(self, "split", ("train", "val", "test"))
         checks.non_negative_int(self, "questions")
         checks.boolean(self, "cache")
+        checks.one_of(self, "lr_schedule", ("constant", "cosine"))
 
     # The values a jitted update takes as its inputs rather than as constants of its program, so
     # that configs differing only there share one compiled program (`make_update`'s `inputs`):
@@ -184,7 +186,11 @@ class Stage:
 
 
 def make_optimizer(cfg: StageConfig) -> optax.GradientTransformation:
-    return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.lr))
+    """Adam after global-norm clipping, at `lr` throughout or, with `lr_schedule` "cosine", from
+    `lr` down to 0 at update `steps` (Loshchilov & Hutter 2017): the last updates take small steps,
+    so the parameters a stage hands on are less one batch's than a constant rate leaves them."""
+    lr = cfg.lr if cfg.lr_schedule == "constant" else optax.cosine_decay_schedule(cfg.lr, cfg.steps)
+    return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(lr))
 
 
 def _with_inputs(ctx: StageContext, inputs: Optional[dict]) -> StageContext:
