@@ -394,6 +394,24 @@ def test_bc_curriculum_in_a_run(tiny, mind_run, tmp_path):
     assert th.summary(mind_run)["bc"]["curriculum_level"] == th.WHOLE_PATHS
 
 
+def test_a_stage_trained_on_a_schedule_hands_its_parameters_on(tiny, mind_run, tmp_path):
+    """A bc trained with the cosine schedule (its optimizer state shaped by it) is read by
+    evaluation and by the next stage, whose configs hold the default schedule."""
+    from mindjax.eval.evaluate import load_agent
+
+    run = str(tmp_path / "run")
+    cfg = th.run_config("mind", **{"bc.lr_schedule": "cosine"})
+    run_stage("bc", tiny, run, cfg, steps=2, quiet=True, init_from=mind_run)
+    _, params, info = load_agent(run, "bc")
+    plain = th.run_config("mind")
+    assert plain.stage("bc").lr_schedule == "constant" and info["nav_stage"] == "bc"
+    got = load_stage_params([run], "bc", plain, camera_for(plain.agent), ("navigator",))["navigator"]
+    before = load_stage_params([mind_run], "bc", plain, camera_for(plain.agent), ("navigator",))["navigator"]
+    leaves = lambda t: jax.tree_util.tree_leaves(t)  # noqa: E731
+    assert all(np.array_equal(a, b) for a, b in zip(leaves(got), leaves(params["navigator"])))
+    assert not all(np.array_equal(a, b) for a, b in zip(leaves(got), leaves(before))), "it trained"
+
+
 # ----------------------------------------------------------------------------- compiling once
 
 # (the reward switches and pacman's missing planned reward: the experiments' runs,

@@ -51,7 +51,8 @@ from mindjax.train.parallel import DataParallel
 from mindjax.train.registry import PRODUCERS, STAGE_DEFS, STAGES
 from mindjax.train.runs import RunDir, write_json_atomic
 from mindjax.train.stage import (
-    Stage, StageBatch, StageContext, Validation, make_learn, make_optimizer, make_prepare, make_update,
+    OPTIMIZER_FIELDS, Stage, StageBatch, StageContext, Validation, make_learn, make_optimizer, make_prepare,
+    make_update,
 )
 # sub-configs a model's parameters were trained against besides its own, checked when they are
 # loaded: the imagery model reads and predicts the codes of the VAE its stage had frozen
@@ -233,13 +234,15 @@ def load_stage_params(run_paths: list[str], stage: str, cfg: TrainConfig, camera
         if not path or not _finished(path, stage):
             continue
         st = STAGE_DEFS[stage]
-        ctx = StageContext(Agent(cfg.agent), cfg.stage(stage), camera)
-        template = abstract_state(st, ctx)
         ck = Checkpoints(os.path.join(path, "checkpoints", stage), {"agent": config_to_dict(cfg.agent)})
         try:
             step = ck.latest_step()
             if step is None:
                 continue
+            # the state's structure is the one the stage was trained with: its optimizer's as saved
+            saved = ck.saved_config(step).get("stage", {})
+            scfg = dataclasses.replace(cfg.stage(stage), **{f: saved[f] for f in OPTIMIZER_FIELDS if f in saved})
+            template = abstract_state(st, StageContext(Agent(cfg.agent), scfg, camera))
             state = ck.restore(template, step, only=tuple(f"agent.{x}" for m in models
                                                           for x in (m,) + CONFIG_READS.get(m, ())))
         finally:

@@ -185,6 +185,10 @@ class Stage:
         return tuple(n for n in self.needs if n in VARIANT_MODELS[variant])
 
 
+# the StageConfig fields that shape make_optimizer's state (a checkpoint's structure)
+OPTIMIZER_FIELDS = ("lr_schedule",)
+
+
 def make_optimizer(cfg: StageConfig) -> optax.GradientTransformation:
     """Adam after global-norm clipping, at `lr` throughout or, with `lr_schedule` "cosine", from
     `lr` down to 0 at update `steps` (Loshchilov & Hutter 2017): the last updates take small steps,
