@@ -113,6 +113,11 @@ def test_stage_learning_rate_schedule(schedule):
     np.testing.assert_allclose(moved, want, rtol=1e-4, atol=1e-9)
     with pytest.raises(ValueError, match="StageConfig.lr_schedule"):
         StageConfig(lr_schedule="linear")
+    # the jitted update's key keeps the run's step budget when the schedule reads it
+    from mindjax.train.loop import update_context
+
+    ctx = StageContext(Agent(th.run_config("mind").agent), cfg, None)
+    assert update_context(ctx).config.steps == (StageConfig.steps if schedule == "constant" else 10)
 
 
 def test_curriculum_patience_advances_a_level_held_too_long():

@@ -280,9 +280,11 @@ LOOP_FIELDS = ("steps", "log_every", "checkpoint_every", "split", "questions", "
 
 
 def update_context(ctx: StageContext) -> StageContext:
-    """`ctx` with the loop's fields of its stage config at their defaults: the key of the update."""
+    """`ctx` with the loop's fields of its stage config at their defaults: the key of the update
+    (but `steps` under a decaying learning rate, whose schedule it sets)."""
     cfg = ctx.config
-    defaults = {f.name: f.default for f in dataclasses.fields(cfg) if f.name in LOOP_FIELDS}
+    loop = LOOP_FIELDS if cfg.lr_schedule == "constant" else tuple(f for f in LOOP_FIELDS if f != "steps")
+    defaults = {f.name: f.default for f in dataclasses.fields(cfg) if f.name in loop}
     return dataclasses.replace(ctx, config=dataclasses.replace(cfg, **defaults))
 
 
