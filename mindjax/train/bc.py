@@ -29,7 +29,7 @@ itself would stop where the expert stops.
 
 With `recovery_share` > 0, the split's recovery demonstrations (dataset format 5,
 `mindjax.data.generate`) are segments' paths too, that share of every epoch's rows (a subset of
-them drawn afresh each epoch, beside every question; 0.5 takes them all, one per question):
+them drawn afresh each epoch; 0.5 is about every row once, with one per question):
 the expert's way back and stop from a random pose near the target (0.25-3 m, any heading), the
 states a cloned navigator reaches once it walks past or turns away there, which the expert's own
 paths never show (DART's point, Laskey et al. 2017: noise-injected demonstrations; these widen
