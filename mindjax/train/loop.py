@@ -461,7 +461,8 @@ def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainCon
         update = jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
         batches = StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split=scfg.split,
                             questions=scfg.questions, target_fields=stage.rolls_out, progress=not quiet,
-                            recovery=float(getattr(scfg, "recovery_share", 0.0)))
+                            # recovery demonstrations are the train split's (the few-shot bc trains on val)
+                            recovery=float(getattr(scfg, "recovery_share", 0.0)) if scfg.split == "train" else 0.0)
         val_batches = (StageData(ds, scfg.batch_size, seed, box_class=stage.needs_box_classes, split="val",
                                  target_fields=stage.rolls_out, progress=not quiet)
                        if _validates(stage, scfg) else None)
