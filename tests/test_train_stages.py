@@ -20,6 +20,7 @@ import train_helpers as th
 from mindjax.train.agent import Agent
 from mindjax.train import bc
 from mindjax.train.bc import BCStageConfig, curriculum_update
+from mindjax.train.checkpoint import CheckpointConfigError
 from mindjax.train.episodes import run_episodes, spawn_episodes
 from mindjax.train.loop import (
     STAGE_DEFS, StageData, StageOrderError, build_stage, camera_for, load_stage_params, run_stage, template_state,
@@ -401,12 +402,21 @@ def test_bc_curriculum_in_a_run(tiny, mind_run, tmp_path):
 
 def test_a_stage_trained_on_a_schedule_hands_its_parameters_on(tiny, mind_run, tmp_path):
     """A bc trained with the cosine schedule (its optimizer state shaped by it) is read by
-    evaluation and by the next stage, whose configs hold the default schedule."""
+    evaluation and by the next stage, whose configs hold the default schedule; started again with
+    another budget (which would reshape the schedule of the updates done), it is refused by name."""
     from mindjax.eval.evaluate import load_agent
 
     run = str(tmp_path / "run")
     cfg = th.run_config("mind", **{"bc.lr_schedule": "cosine"})
-    run_stage("bc", tiny, run, cfg, steps=2, quiet=True, init_from=mind_run)
+    entry = run_stage("bc", tiny, run, cfg, steps=2, quiet=True, init_from=mind_run)
+    written = lambda: [open(os.path.join(run, f)).read() for f in ("metrics.jsonl", "config-bc.json")]  # noqa: E731
+    before = written()
+    with pytest.raises(CheckpointConfigError, match=r"stage\.steps") as err:
+        run_stage("bc", tiny, run, cfg, steps=3, quiet=True, init_from=mind_run)
+    assert err.value.fields == ["stage.steps"]
+    assert written() == before, "the refusal left the run as it was"
+    again = run_stage("bc", tiny, run, cfg, steps=2, quiet=True, init_from=mind_run)
+    assert again["params_sha256"] == entry["params_sha256"]
     _, params, info = load_agent(run, "bc")
     plain = th.run_config("mind")
     assert plain.stage("bc").lr_schedule == "constant" and info["nav_stage"] == "bc"

@@ -77,11 +77,14 @@ def run_config(cfg: TrainConfig, ds: Dataset) -> dict:
 
 def stage_checkpoint_config(cfg: TrainConfig, stage: str, seed: int) -> dict:
     """What a stage's checkpoints must agree on to be resumed: the agent, the stage's fields
-    except its step budget and logging cadence, and the seed (not --from: the frozen models it
-    supplies are checked when they are loaded)."""
-    s = config_to_dict(cfg.stage(stage))
+    except its logging cadence and its step budget (which may grow between commands, unless a
+    decaying learning rate reads it: its schedule would change under the updates already done),
+    and the seed (not --from: the frozen models it supplies are checked when they are loaded)."""
+    scfg = cfg.stage(stage)
+    s = config_to_dict(scfg)
     for f in _CADENCE:
-        s.pop(f, None)
+        if not (f == "steps" and scfg.lr_schedule != "constant"):
+            s.pop(f, None)
     return {"agent": config_to_dict(cfg.agent), "stage": s, "seed": int(seed)}
 
 
@@ -434,9 +437,6 @@ def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainCon
     scfg = config.stage(stage_name)
     ds = data if isinstance(data, Dataset) else load_dataset(data)
     rd = RunDir.open(run, run_config(config, ds))
-    # the stage's resolved config, as this command runs it (the budget may grow between commands)
-    write_json_atomic(os.path.join(rd.path, f"config-{stage_name}.json"),
-                      {"stage": stage_name, "config": config_to_dict(scfg), "seed": int(seed), "init_from": init_from})
     camera = camera_for(config.agent)
     ctx = StageContext(Agent(config.agent), scfg, camera, path_length=int(ds.config.max_actions))
     dp = DataParallel(devices)
@@ -456,6 +456,10 @@ def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainCon
     try:
         state, step0 = ck.restore_latest(state)
         step0 = int(step0 or 0)
+        # the stage's resolved config, as this command runs it (the budget may grow between
+        # commands), once its checkpoint has accepted it: a refused start leaves the run as it was
+        write_json_atomic(os.path.join(rd.path, f"config-{stage_name}.json"),
+                          {"stage": stage_name, "config": config_to_dict(scfg), "seed": int(seed), "init_from": init_from})
         rd.truncate_metrics(step0 if step0 else None, stage_name)
         state = dp.replicate(state)
         update = jitted_update(stage, ctx, tuple(dp.mesh.devices.flat))
