@@ -83,7 +83,7 @@ def stage_checkpoint_config(cfg: TrainConfig, stage: str, seed: int) -> dict:
     scfg = cfg.stage(stage)
     s = config_to_dict(scfg)
     for f in _CADENCE:
-        if not (f == "steps" and scfg.lr_schedule != "constant"):
+        if not (f == "steps" and scfg.schedule_reads_steps):
             s.pop(f, None)
     return {"agent": config_to_dict(cfg.agent), "stage": s, "seed": int(seed)}
 
@@ -286,7 +286,7 @@ def update_context(ctx: StageContext) -> StageContext:
     """`ctx` with the loop's fields of its stage config at their defaults: the key of the update
     (but `steps` under a decaying learning rate, whose schedule it sets)."""
     cfg = ctx.config
-    loop = LOOP_FIELDS if cfg.lr_schedule == "constant" else tuple(f for f in LOOP_FIELDS if f != "steps")
+    loop = tuple(f for f in LOOP_FIELDS if not (f == "steps" and cfg.schedule_reads_steps))
     defaults = {f.name: f.default for f in dataclasses.fields(cfg) if f.name in loop}
     return dataclasses.replace(ctx, config=dataclasses.replace(cfg, **defaults))
 

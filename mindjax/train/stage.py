@@ -70,6 +70,12 @@ class StageConfig:
         checks.boolean(self, "cache")
         checks.one_of(self, "lr_schedule", ("constant", "cosine"))
 
+    @property
+    def schedule_reads_steps(self) -> bool:
+        """The learning rate decays over `steps`: the budget is part of the optimizer (of the
+        update's program and of what a checkpoint may be resumed under), not only the loop's."""
+        return self.lr_schedule != "constant"
+
     # The values a jitted update takes as its inputs rather than as constants of its program, so
     # that configs differing only there share one compiled program (`make_update`'s `inputs`):
     # none here; the RL stages' reward switches (mindjax.train.rl).
@@ -193,7 +199,7 @@ def make_optimizer(cfg: StageConfig) -> optax.GradientTransformation:
     """Adam after global-norm clipping, at `lr` throughout or, with `lr_schedule` "cosine", from
     `lr` down to 0 at update `steps` (Loshchilov & Hutter 2017): the last updates take small steps,
     so the parameters a stage hands on are less one batch's than a constant rate leaves them."""
-    lr = cfg.lr if cfg.lr_schedule == "constant" else optax.cosine_decay_schedule(cfg.lr, cfg.steps)
+    lr = optax.cosine_decay_schedule(cfg.lr, cfg.steps) if cfg.schedule_reads_steps else cfg.lr
     return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(lr))
 
 
