@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 import train_helpers as th
+from mindjax.actions import FORWARD
 from mindjax.train.agent import Agent
 from mindjax.train import bc
 from mindjax.train.bc import BCStageConfig, curriculum_update
@@ -142,42 +143,60 @@ def test_curriculum_patience_advances_a_level_held_too_long():
 
 
 @functools.lru_cache(maxsize=None)
-def _bc_prepare(spawn, window):
+def _bc_prepare(spawn, window, count_from="arrival"):
     """bc.prepare of the blindfold agent (no frames to render: only the segment's actions and mask)."""
     cfg = th.run_config("blindfold")
     agent = Agent(cfg.agent)
-    ctx = StageContext(agent, dataclasses.replace(cfg.bc, window=window, spawn=spawn, cache=False),
+    ctx = StageContext(agent, dataclasses.replace(cfg.bc, window=window, spawn=spawn, count_from=count_from, cache=False),
                        camera_for(cfg.agent), path_length=200)
     params = agent.init(jax.random.key(0), ("question", "navigator"))
     return jax.jit(lambda b, k, level: bc.prepare(ctx, params, bc.init_extra(ctx, params)._replace(level=level), b, k)), ctx
 
 
-@pytest.mark.parametrize("spawn", ["uniform", "level"])
-def test_bc_segments_start_fresh_and_end_with_the_stop(ds, spawn):
+def _final_turns(actions, n):
+    """NumPy reference: the actions after a path's last forward (its turns on the spot and stop)."""
+    fwd = np.flatnonzero(actions[:n] == FORWARD)
+    return n - (fwd[-1] + 1 if len(fwd) else 0)
+
+
+@pytest.mark.parametrize("spawn,count_from", [("uniform", "arrival"), ("level", "arrival"), ("uniform", "stop"),
+                                              ("level", "stop")])
+def test_bc_segments_start_fresh_and_end_with_the_stop(ds, spawn, count_from):
     """At every curriculum level (below, at and beyond the window) every valid path's segment is
-    the expert's last d actions, stop included, with d = min(level, n, window) for spawn "level"
-    and d drawn from 1 .. min(level, n, window) for "uniform" (each value appears)."""
+    the expert's last actions, stop included: counted from the stop, the last d with
+    d = min(level, n, window) for spawn "level" and d drawn from 1 .. that for "uniform" (each value
+    appears); counted from the arrival (the default), the final turns on the spot and the stop plus
+    d actions before them, d capped so that the segment fits the window: a segment starts inside
+    the final turns only where they alone fill the window."""
     W = 12
-    prep, _ = _bc_prepare(spawn, W)
+    prep, _ = _bc_prepare(spawn, W, count_from)
     batch = StageData(ds, 8, 0).batch_at(0)
     b = jax.device_get(batch.questions)
     n = b.action_mask.sum(1)
+    tails = [_final_turns(b.actions[i], n[i]) if count_from == "arrival" else 0 for i in range(len(n))]
+    assert count_from == "stop" or any(0 < t < W - 3 for t, v in zip(tails, b.valid) if v)
     for level in (3, W, 40):
         seen = [set() for _ in n]
         for k in range(12):
             d = jax.device_get(prep(batch, jax.random.key(k), jnp.int32(level)))
             mask, acts = np.asarray(d.mask).T, np.asarray(d.actions).T  # (B, W)
             for i in np.flatnonzero(b.valid):
-                top = min(level, n[i], W)
-                di = int(mask[i].sum())
-                assert mask[i, :di].all() and not mask[i, di:].any()
-                np.testing.assert_array_equal(acts[i, :di], b.actions[i, n[i] - di:n[i]])
-                assert acts[i, di - 1] == bc.STOP
-                assert (di == top) if spawn == "level" else (1 <= di <= top), (spawn, level, di, top)
-                seen[i].add(di)
+                tail = tails[i]
+                top = max(min(level, n[i] - tail, W - tail), 1)
+                length = int(mask[i].sum())
+                assert mask[i, :length].all() and not mask[i, length:].any()
+                np.testing.assert_array_equal(acts[i, :length], b.actions[i, n[i] - length:n[i]])
+                assert acts[i, length - 1] == bc.STOP
+                if spawn == "level":
+                    assert length == min(tail + top, n[i], W), (level, length, tail, top)
+                else:
+                    assert min(tail + 1, n[i], W) <= length <= min(tail + top, n[i], W), (level, length, tail, top)
+                if tail < min(n[i], W):
+                    assert length > tail  # the segment starts before the final turns
+                seen[i].add(length - tail)
         if spawn == "uniform":
             for i in np.flatnonzero(b.valid):
-                if min(level, n[i], W) == 3:
+                if max(min(level, n[i] - tails[i], W - tails[i]), 1) == 3 and tails[i] + 3 <= min(n[i], W):
                     assert seen[i] == {1, 2, 3}, seen[i]
 
 

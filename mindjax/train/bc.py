@@ -13,19 +13,24 @@ EmbodiedQA's fixed schedule does: the teacher-forced accuracy of the last action
 has a ceiling (when to stop turning is ambiguous from one 64x64 frame), so a strict threshold
 can hold a short run at the first level forever. Logged as `curriculum_forced`.
 
-Segments start where the agent would be spawned: at an expert pose d actions before the end
-of the path, with a fresh navigator state, and run to the stop, so every update's loss covers the
-final approach and the stop at every level. With `spawn` "uniform" (the default) d is drawn
-uniformly from 1 .. level for each path, so short and long spawns are both trained from a fresh
-state, as evaluation spawns them (T-10, T-30, T-50 with no history); with "level" d = level
-(EmbodiedQA's "last k actions"). d is capped by the path's length and by `window` (the static
-segment length, 50 by default), so levels past `window` train as `window` does. Evaluation counts
-its spawns from the path's arrival at the target's position, so a T-10 spawn lies 10 actions plus
-the final turns on the spot before the end (17 on average on the small preset) and a T-50 spawn
-about 57: the farthest segments start some 7 actions closer than T-50. EmbodiedQA instead teacher-forces the whole history of the path before the
-segment, and warms its planner up along the expert path at evaluation; here evaluation spawns
-the agent fresh, and BC trains what evaluation asks. `stop_recall` logs how often the navigator
-itself would stop where the expert stops.
+Segments start where the agent would be spawned: at an expert pose d actions before the path
+reaches the target's position (`mindjax.data.expert.arrival_index`, as evaluation counts its
+T-10/30/50 spawns), with a fresh navigator state, and run through the final turns on the spot to
+the stop, so every update's loss covers the final approach and the stop at every level. With
+`spawn` "uniform" (the default) d is drawn uniformly from 1 .. level for each path, so short and
+long spawns are both trained from a fresh state, as evaluation spawns them (T-10, T-30, T-50 with
+no history); with "level" d = level (EmbodiedQA's "last k actions"). d is capped by the path's
+length and so that the segment, final turns included, fits `window` (the static segment length,
+50 by default). With `count_from` "stop" d counts back from the stop instead (the runs before
+2026-12-23): then at the last level a fifth of the expert's segments and a quarter of the recovery
+demonstrations' (small preset) start fresh inside the final turns,
+where no evaluation spawn ever lies, and the cloned navigator learned to turn on the spot and stop
+from a fresh start: on the small preset's T-10 spawns it often turned four or five times and
+stopped where it stood (MIND bc, 3 seeds: d_T 1.20 / 3.33 / 6.43 at T-10 / 30 / 50 counting from
+the stop, 1.15 / 3.06 / 6.24 from the arrival). EmbodiedQA instead teacher-forces the whole
+history of the path before the segment, and warms its planner up along the expert path at
+evaluation; here evaluation spawns the agent fresh, and BC trains what evaluation asks.
+`stop_recall` logs how often the navigator itself would stop where the expert stops.
 
 With `recovery_share` > 0, the split's recovery demonstrations (dataset format 5,
 `mindjax.data.generate`) are segments' paths too, that share of every epoch's rows (a subset of
@@ -51,6 +56,7 @@ import jax.numpy as jnp
 
 from mindjax import checks
 from mindjax.actions import STOP
+from mindjax.data.expert import arrival_index
 from mindjax.train.cache import path_poses
 from mindjax.train.stage import Stage, StageConfig, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
 
@@ -60,6 +66,7 @@ class BCStageConfig(StageConfig):
     lr: float = 1e-3
     window: int = 50  # actions per segment (static shape): the farthest spawn from the end, the last level
     spawn: str = "uniform"  # a segment's fresh start: "uniform" in 1 .. level actions before the end, or "level"
+    count_from: str = "arrival"  # d counts back from the path's "arrival" at the target's position (as evaluation's spawns) or its "stop"
     inflection_weight: float = 3.2  # loss weight of steps where the expert's action changes (1: off); Wijmans et al.
     curriculum_start: int = 5  # actions from the target at the first level
     curriculum_step: int = 5  # back off this many more actions once a level is mastered
@@ -75,6 +82,7 @@ class BCStageConfig(StageConfig):
         if not 0 < self.master_accuracy <= 1:
             checks.bad(self, "master_accuracy", "must lie in (0, 1]")
         checks.one_of(self, "spawn", ("uniform", "level"))
+        checks.one_of(self, "count_from", ("arrival", "stop"))
         checks.number(self, "inflection_weight")
         checks.number(self, "recovery_share", allow_zero=True)
         if not self.recovery_share < 1:
@@ -128,12 +136,14 @@ def prepare(ctx, params, extra, batch, key):
     b = batch.questions
     W = cfg.window
     n = n_actions(b)
-    top = jnp.maximum(jnp.minimum(jnp.minimum(extra.level, n), W), 1)
+    # the final turns on the spot and the stop, after the arrival (none counted from the stop)
+    tail = n - arrival_index(b.actions, n) if cfg.count_from == "arrival" else jnp.zeros_like(n)
+    top = jnp.maximum(jnp.minimum(jnp.minimum(extra.level, n - tail), W - tail), 1)
     if cfg.spawn == "uniform":
         d = jax.random.randint(key, n.shape, 1, top + 1)
     else:
         d = top
-    start = n - d
+    start = n - jnp.minimum(jnp.minimum(tail + d, n), W)
     actions = gather_steps(b.actions, start, W)
     t = start[:, None] + jnp.arange(W)[None]
     mask = (t < n[:, None]) & b.valid[:, None]

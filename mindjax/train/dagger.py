@@ -16,7 +16,7 @@ labels along the rollout's own decisions (`Agent.replay` with the rollout's plan
 
 DAgger trains on the union of the expert's demonstrations and the learner's relabelled states;
 here each update adds bc's own loss on a batch of expert segments (`mindjax.train.bc`, at its
-last curriculum level: every spawn 1 .. `window` actions before the end), weighted `bc_weight`.
+last curriculum level: every spawn 1 .. `window` actions before the arrival), weighted `bc_weight`.
 Without it the rollouts' labels, which rarely say stop (a learner seldom reaches the target),
 unlearn the stop: measured, the greedy navigator then never stopped. The relabelled states are the
 current policy's rollouts only, not aggregated over iterations (the navigator starts from bc's
@@ -47,6 +47,7 @@ class DAggerStageConfig(rl.RLStageConfig):
     # bc's segments (as `mindjax.train.bc.BCStageConfig`)
     window: int = 50
     spawn: str = "uniform"
+    count_from: str = "arrival"
     inflection_weight: float = 3.2
 
     def __post_init__(self):
@@ -54,6 +55,7 @@ class DAggerStageConfig(rl.RLStageConfig):
         checks.number(self, "bc_weight", "inflection_weight", allow_zero=True)
         checks.positive_int(self, "window")
         checks.one_of(self, "spawn", ("uniform", "level"))
+        checks.one_of(self, "count_from", ("arrival", "stop"))
 
 
 class Data(NamedTuple):
