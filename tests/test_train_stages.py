@@ -22,6 +22,7 @@ from mindjax.train.agent import Agent
 from mindjax.train import bc
 from mindjax.train.bc import BCStageConfig, curriculum_update
 from mindjax.train.checkpoint import CheckpointConfigError
+from mindjax.train.dagger import DAggerStageConfig
 from mindjax.train.episodes import run_episodes, spawn_episodes
 from mindjax.train.loop import (
     STAGE_DEFS, StageData, StageOrderError, build_stage, camera_for, load_stage_params, run_stage, template_state,
@@ -93,6 +94,13 @@ def test_bc_recovery_share_out_of_range_names_the_field(share):
     with pytest.raises(ValueError, match="BCStageConfig.recovery_share"):
         BCStageConfig(recovery_share=share)
     BCStageConfig(recovery_share=0)
+
+
+@pytest.mark.parametrize("cls", [BCStageConfig, DAggerStageConfig])
+def test_bc_segments_count_from_names_the_field(cls):
+    with pytest.raises(ValueError, match=f"{cls.__name__}.count_from"):
+        cls(count_from="end")
+    assert cls().count_from == "arrival" and cls(count_from="stop").count_from == "stop"
 
 
 @pytest.mark.parametrize("schedule", ["constant", "cosine"])
