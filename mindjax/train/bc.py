@@ -64,8 +64,8 @@ from mindjax.train.stage import Stage, StageConfig, cross_entropy, frames_at, ga
 @dataclasses.dataclass(frozen=True)
 class BCStageConfig(StageConfig):
     lr: float = 1e-3
-    window: int = 50  # actions per segment (static shape): the farthest spawn from the end, the last level
-    spawn: str = "uniform"  # a segment's fresh start: "uniform" in 1 .. level actions before the end, or "level"
+    window: int = 50  # actions per segment (static shape): the longest segment, final turns and stop included
+    spawn: str = "uniform"  # a segment's fresh start: "uniform" in 1 .. level actions before `count_from`, or "level"
     count_from: str = "arrival"  # d counts back from the path's "arrival" at the target's position (as evaluation's spawns) or its "stop"
     inflection_weight: float = 3.2  # loss weight of steps where the expert's action changes (1: off); Wijmans et al.
     curriculum_start: int = 5  # actions from the target at the first level
