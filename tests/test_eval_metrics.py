@@ -32,15 +32,21 @@ def rank_fn():
     return jax.jit(answer_rank)
 
 
-def reference(dist, n_actions, stopped, room, logits, answer):
-    """Plain-loop NumPy version of episode_metrics."""
+def reference(dist, n_actions, stopped, room, logits, answer, xy, radius=0.5):
+    """Plain-loop NumPy version of episode_metrics (success and SPL as Anderson et al. 2018 define
+    them, with the geodesic d_0 as the shortest path's length)."""
     out = {k: [] for k in METRIC_NAMES}
     for i, n in enumerate(n_actions):
         d = dist[i, : n + 1]
         rank = 1 + sum(1 for x in logits[i] if x > logits[i, answer[i]])
+        path = sum(float(np.hypot(*(xy[i, t + 1] - xy[i, t]))) for t in range(n))
+        success = bool(stopped[i]) and d[n] <= radius
+        shortest = float(d[0])
+        spl = (1.0 if max(path, shortest) == 0 else shortest / max(path, shortest)) if success else 0.0
         row = dict(
             d_0=d[0], d_T=d[n], d_delta=d[0] - d[n], d_min=min(d), r_T=float(room[i, n]),
             r_e=float(any(room[i, : n + 1])), stop=float(stopped[i]), episode_length=float(n),
+            path_length=path, success=float(success), oracle_success=float(min(d) <= radius), spl=spl,
             accuracy=float(np.argmax(logits[i]) == answer[i]), rank=float(rank),
             reciprocal_rank=1.0 / rank,
         )
@@ -66,7 +72,11 @@ def test_hand_built_episodes(metrics_fn):
     room[2, 5] = True  # in the room at the end
     logits = np.array([[0.0, 3.0, 1.0], [5.0, 1.0, 2.0], [1.0, 2.0, 3.0]])
     answer = np.array([1, 2, 0])
-    m = {k: np.asarray(v) for k, v in metrics_fn(dist, n, stopped, room, logits, answer).items()}
+    xy = np.zeros((3, 6, 2))
+    xy[0, 1:5, 0] = [0.25, 0.5, 0.5, 0.25]  # forward, forward, a turn on the spot, back: 0.75 m
+    xy[0, 5] = 9.0  # after the end: not walked
+    xy[2, :, 1] = np.arange(6) * 0.25  # 5 forwards: 1.25 m
+    m = {k: np.asarray(v) for k, v in metrics_fn(dist, n, stopped, room, logits, answer, xy).items()}
     assert set(m) == set(METRIC_NAMES)  # (jit returns dicts with sorted keys)
     np.testing.assert_allclose(m["d_0"], [5, 2, 9])
     np.testing.assert_allclose(m["d_T"], [6, 2, 4])
@@ -77,10 +87,38 @@ def test_hand_built_episodes(metrics_fn):
     np.testing.assert_array_equal(m["r_e"], [1, 0, 1])
     np.testing.assert_array_equal(m["stop"], [1, 1, 0])
     np.testing.assert_array_equal(m["episode_length"], [4, 0, 5])
+    np.testing.assert_allclose(m["path_length"], [0.75, 0, 1.25])
+    np.testing.assert_array_equal(m["success"], [0, 0, 0])  # none ends within 0.5 m
+    np.testing.assert_array_equal(m["spl"], [0, 0, 0])
     np.testing.assert_array_equal(m["accuracy"], [1, 0, 0])
     np.testing.assert_array_equal(m["rank"], [1, 2, 3])
     np.testing.assert_allclose(m["reciprocal_rank"], [1, 0.5, 1 / 3], rtol=1e-6)
     assert all(v.dtype == np.float32 and v.shape == (3,) for v in m.values())
+
+
+def test_success_oracle_success_and_spl_by_hand(metrics_fn):
+    """Four walks along x towards a target at x = 2 m (d = 2 - x): one stops 0.45 m short (success),
+    one 0.6 m short (failure), one passes within 0.1 m but runs out of actions (oracle success
+    only), one detours 1 m before it stops on the target (SPL 2 / 3)."""
+    T_ = 8
+    x = np.zeros((4, T_ + 1))
+    x[0, 1:] = np.minimum(np.arange(1, T_ + 1) * 0.25, 1.55)  # stops after 7 actions at 1.55 m
+    x[1, 1:] = np.minimum(np.arange(1, T_ + 1) * 0.25, 1.4)
+    x[2] = [0, 0.5, 1.0, 1.5, 1.9, 1.5, 1.0, 0.5, 0.0]
+    x[3] = [0, -0.25, -0.5, 0.0, 0.5, 1.0, 1.5, 2.0, 2.0]
+    xy = np.stack([x, np.zeros_like(x)], -1)
+    dist = np.abs(2.0 - x)
+    n = np.array([7, 7, 8, 7])
+    stopped = np.array([True, True, False, True])
+    room, logits, answer = np.zeros((4, T_ + 1), bool), np.zeros((4, 3)), np.zeros(4, np.int32)
+    m = {k: np.asarray(v) for k, v in metrics_fn(dist, n, stopped, room, logits, answer, xy).items()}
+    np.testing.assert_array_equal(m["success"], [1, 0, 0, 1])
+    np.testing.assert_array_equal(m["oracle_success"], [1, 0, 1, 1])
+    np.testing.assert_allclose(m["path_length"], [1.55, 1.4, 3.8, 3.0], atol=1e-6)
+    np.testing.assert_allclose(m["spl"], [1.0, 0.0, 0.0, 2.0 / 3.0], atol=1e-6)  # l = d_0 = 2 m
+    wide = jax.jit(episode_metrics, static_argnames="success_radius")(dist, n, stopped, room, logits, answer, xy,
+                                                                        success_radius=0.7)
+    np.testing.assert_array_equal(wide["success"], [1, 1, 0, 1])
 
 
 def test_rank_matches_scipy_with_ties(rank_fn):
@@ -105,10 +143,11 @@ def test_rank_matches_scipy_with_ties(rank_fn):
     room=hnp.arrays(bool, (N, T + 1)),
     logits=hnp.arrays(np.float32, (N, A), elements=st.integers(-2, 2).map(float)),
     answer=hnp.arrays(np.int32, (N,), elements=st.integers(0, A - 1)),
+    xy=hnp.arrays(np.float32, (N, T + 1, 2), elements=st.floats(-5, 5, width=32)),
 )
-def test_matches_numpy_reference(metrics_fn, dist, n, stopped, room, logits, answer):
-    m = metrics_fn(dist, n, stopped, room, logits, answer)
-    ref = reference(dist, n, stopped, room, logits, answer)
+def test_matches_numpy_reference(metrics_fn, dist, n, stopped, room, logits, answer, xy):
+    m = metrics_fn(dist, n, stopped, room, logits, answer, xy)
+    ref = reference(dist, n, stopped, room, logits, answer, xy)
     for k in METRIC_NAMES:
         np.testing.assert_allclose(m[k], ref[k], rtol=1e-6, atol=1e-5, err_msg=k)
     assert np.all(m["d_min"] <= m["d_T"]) and np.all(m["d_min"] <= m["d_0"])
@@ -144,6 +183,7 @@ def test_episode_metrics_vmap_over_batches(metrics_fn):
         rng.random((B, N, T + 1)) < 0.5,
         rng.normal(size=(B, N, A)).astype(np.float32),
         rng.integers(0, A, (B, N)),
+        rng.uniform(0, 3, (B, N, T + 1, 2)).astype(np.float32),
     )
     batched = jax.jit(jax.vmap(episode_metrics))(*args)
     for b in range(B):
@@ -178,7 +218,7 @@ def test_aggregate_of_episode_metrics_and_markdown(metrics_fn):
     dist = np.array([[4.0, 3.0, 2.0], [6.0, 5.0, 5.0], [1.0, 1.0, 1.0]], np.float32)
     m = metrics_fn(
         dist, np.array([2, 1, 0]), np.array([True, False, True]), np.zeros((3, 3), bool),
-        np.eye(3, dtype=np.float32), np.array([0, 2, 2]),
+        np.eye(3, dtype=np.float32), np.array([0, 2, 2]), np.zeros((3, 3, 2), np.float32),
     )
     agg = aggregate(m, np.array([0, 0, 2]), np.array([True, True, False]))
     assert agg["T-10"]["d_T"] == pytest.approx(3.5) and agg["T-10"]["accuracy"] == 0.5

@@ -9,6 +9,14 @@ Navigation, per episode, from the geodesic distance to the target `dist[t]` afte
     r_T, r_e        in the target room at the end / ever during steps 0..n (0/1)
     stop            the agent ended the episode itself (0/1), vs running out of actions
     episode_length  n, actions executed (stop included)
+    path_length     metres the agent walked (the sum of its steps' displacements)
+Navigation success (Anderson et al. 2018, "On Evaluation of Embodied Navigation Agents"), with a
+success radius R (default 0.5 m, two forward steps):
+    success         the agent stopped itself with d_T <= R (0/1); running out of actions is failure
+    oracle_success  d_min <= R: it came within the radius at some step (0/1)
+    spl             success * l / max(p, l): l is the shortest-path length from the spawn to the
+                    target, the geodesic d_0 on the navigation grid (the distance the env measures
+                    every step by), p the agent's `path_length`
 QA, from the answerer's logits over the A answers:
     accuracy        argmax == answer (0/1)
     rank            1-based rank of the correct answer (optimistic under ties, see `answer_rank`)
@@ -39,12 +47,27 @@ METRIC_NAMES = (
     "r_e",
     "stop",
     "episode_length",
+    "path_length",
+    "success",
+    "oracle_success",
+    "spl",
     "accuracy",
     "rank",
     "reciprocal_rank",
 )
 # spawn distance levels: the agent starts 10, 30 or 50 actions away from the target
 LEVELS = SPAWN_LEVELS
+# two forward steps of 0.25 m: within it the target viewpoint's object fills the frame as it does
+# from the viewpoint itself
+DEFAULT_SUCCESS_RADIUS = 0.5
+
+
+def check_success_radius(radius) -> float:
+    """The success radius as a float, or a ValueError naming it when it is not a positive distance."""
+    r = float(radius)
+    if not (r > 0 and math.isfinite(r)):
+        raise ValueError(f"success_radius must be a positive distance in metres (got {radius!r})")
+    return r
 
 
 def in_room(room_rect, room_index, xy):
@@ -79,8 +102,9 @@ def reciprocal_rank(logits, answer):
     return 1.0 / answer_rank(logits, answer).astype(jnp.float32)
 
 
-def episode_metrics(dist, n_actions, stopped, in_target_room, logits, answer):
-    """Per-episode EmbodiedQA metrics of N padded episodes of at most T actions.
+def episode_metrics(dist, n_actions, stopped, in_target_room, logits, answer, xy,
+                    success_radius: float = DEFAULT_SUCCESS_RADIUS):
+    """Per-episode EmbodiedQA and success metrics of N padded episodes of at most T actions.
 
     dist            (N, T+1) float geodesic distance to the target; index t = after t actions
                     (0 = spawn). Entries after index n_actions are ignored.
@@ -88,6 +112,8 @@ def episode_metrics(dist, n_actions, stopped, in_target_room, logits, answer):
     stopped         (N,) bool, the agent ended the episode with its own stop
     in_target_room  (N, T+1) bool, inside the target room at each step (same indexing)
     logits          (N, A) float answer logits, answer (N,) int the correct answer
+    xy              (N, T+1, 2) float the agent's position at each step (same indexing)
+    success_radius  metres (a Python float: part of the compiled program)
     returns         {name: (N,) float32} for every name of METRIC_NAMES (under jit, JAX
                     returns the dict with sorted keys; iterate METRIC_NAMES for the order)
     """
@@ -95,20 +121,41 @@ def episode_metrics(dist, n_actions, stopped, in_target_room, logits, answer):
     steps = dist.shape[-1]
     n = jnp.clip(jnp.asarray(n_actions, jnp.int32), 0, steps - 1)
     alive = jnp.arange(steps) <= n[:, None]  # (N, T+1): steps 0..n of each episode
-    d_0 = dist[:, 0]
-    d_T = jnp.take_along_axis(dist, n[:, None], axis=1)[:, 0]
     room = jnp.asarray(in_target_room, bool)
-    rank = answer_rank(logits, answer).astype(jnp.float32)
+    xy = jnp.asarray(xy, jnp.float32)
+    moved = jnp.linalg.norm(xy[:, 1:] - xy[:, :-1], axis=-1)  # (N, T): the step into index t + 1
+    return summary_metrics(
+        d_0=dist[:, 0], d_T=jnp.take_along_axis(dist, n[:, None], axis=1)[:, 0],
+        d_min=jnp.min(jnp.where(alive, dist, jnp.inf), axis=1), n_actions=n, stopped=stopped,
+        r_T=jnp.take_along_axis(room, n[:, None], axis=1)[:, 0], r_e=jnp.any(room & alive, axis=1),
+        path_length=jnp.sum(jnp.where(alive[:, 1:], moved, 0.0), axis=1), logits=logits, answer=answer,
+        success_radius=success_radius)
+
+
+def summary_metrics(d_0, d_T, d_min, n_actions, stopped, r_T, r_e, path_length, logits, answer,
+                    success_radius: float = DEFAULT_SUCCESS_RADIUS):
+    """`episode_metrics` from what an episode leaves once it has ended (each (N,), logits (N, A)):
+    for a loop that keeps running sums instead of whole trajectories (`mindjax.eval.stream`)."""
     f = lambda a: jnp.asarray(a).astype(jnp.float32)  # noqa: E731
+    d_0, d_T, d_min, path = f(d_0), f(d_T), f(d_min), f(path_length)
+    rank = answer_rank(logits, answer).astype(jnp.float32)
+    success = jnp.asarray(stopped, bool) & (d_T <= success_radius)
+    # l / max(p, l), 1 where both are 0 (a spawn on the target that stops at once)
+    longest = jnp.maximum(path, d_0)
+    ratio = jnp.where(longest > 0, d_0 / jnp.maximum(longest, 1e-12), 1.0)
     return {
         "d_0": d_0,
         "d_T": d_T,
         "d_delta": d_0 - d_T,
-        "d_min": jnp.min(jnp.where(alive, dist, jnp.inf), axis=1),
-        "r_T": f(jnp.take_along_axis(room, n[:, None], axis=1)[:, 0]),
-        "r_e": f(jnp.any(room & alive, axis=1)),
+        "d_min": d_min,
+        "r_T": f(r_T),
+        "r_e": f(r_e),
         "stop": f(stopped),
-        "episode_length": f(n),
+        "episode_length": f(n_actions),
+        "path_length": path,
+        "success": f(success),
+        "oracle_success": f(d_min <= success_radius),
+        "spl": jnp.where(success, ratio, 0.0),
         "accuracy": f(jnp.argmax(logits, axis=-1) == answer),
         "rank": rank,
         "reciprocal_rank": 1.0 / rank,
