@@ -187,7 +187,12 @@ def cmd_train(args) -> int:
 def cmd_eval(args) -> int:
     from mindjax.data import load_dataset
     from mindjax.eval.evaluate import evaluate, load_agent, write_eval
+    from mindjax.eval.metrics import check_success_radius
 
+    try:  # refused before anything is loaded or written
+        check_success_radius(args.success_radius)
+    except ValueError as e:
+        raise ValueError(f"--success-radius: {e}") from None
     if args.imagery:  # the world model alone: no navigator or answerer needed
         agent, params, info = load_agent(args.run, models=("vae", "imagery"))
     else:
@@ -199,12 +204,33 @@ def cmd_eval(args) -> int:
         return _eval_imagery(args, agent, params, data)
     result = evaluate(agent, params, load_dataset(data), split=args.split, max_actions=args.max_actions,
                       batch_size=args.batch_size, seed=args.seed, driver=args.driver, progress=not args.quiet,
-                      limit=args.limit)
+                      limit=args.limit, success_radius=args.success_radius, spawn_heading=args.spawn_heading)
     result.update(run=os.path.abspath(args.run), nav_stage=info["nav_stage"], variant=info["variant"],
                   untrained=info["untrained"])
     paths = write_eval(args.run, result)
     print(json.dumps({"json": paths[0], "markdown": paths[1], "all": result["aggregate"]["all"],
                       "by_type": result["by_type"]["all"]}, sort_keys=True))
+    return 0
+
+
+def cmd_compare(args) -> int:
+    """The paired difference of two evaluations (each one or more eval JSON files, one per seed)."""
+    from mindjax.eval.intervals import episode_arrays, paired_difference
+
+    def read(paths):
+        runs = []
+        for p in paths:
+            try:
+                with open(p) as f:
+                    runs.append(episode_arrays(json.load(f)))
+            except (OSError, json.JSONDecodeError, KeyError) as e:
+                raise ValueError(f"{p!r} is not an evaluation file of `mindjax eval` ({type(e).__name__}: {e})") from None
+        return runs
+
+    a, b = read(args.a), read(args.b)
+    names = (" + ".join(args.a), " + ".join(args.b))
+    out = paired_difference(a, b, args.metric, args.level, higher_is_better=not args.lower_is_better, names=names)
+    print(json.dumps({"a": args.a, "b": args.b, **out}, sort_keys=True))
     return 0
 
 
@@ -269,6 +295,8 @@ def main(argv=None) -> int:
     st.add_argument("--json", action="store_true", help="one JSON object on stdout")
     st.set_defaults(func=cmd_data_stats)
     from mindjax.data.expert import SPAWN_LEVELS
+    from mindjax.eval.evaluate import EVAL_BATCH, SPAWN_HEADINGS
+    from mindjax.eval.metrics import DEFAULT_SUCCESS_RADIUS
     from mindjax.train.agent import SIZES, VARIANTS
     from mindjax.train.registry import NAV_STAGES, STAGES
 
@@ -295,9 +323,14 @@ def main(argv=None) -> int:
     ev.add_argument("--driver", default="agent", choices=["agent", "expert", "random", "forward"])
     ev.add_argument("--data", default=None, help="dataset folder (default: the one the run trained on)")
     ev.add_argument("--max-actions", type=int, default=100)
-    ev.add_argument("--batch-size", type=int, default=16)
+    ev.add_argument("--batch-size", type=int, default=EVAL_BATCH, help="episodes in lockstep (default %(default)s)")
     ev.add_argument("--limit", type=int, default=None, help="N of the split's questions, evenly spaced over it (so over its houses)")
-    ev.add_argument("--seed", type=int, default=0)
+    ev.add_argument("--seed", type=int, default=0, help="the evaluation's randomness (random walker, random headings)")
+    ev.add_argument("--success-radius", type=float, default=DEFAULT_SUCCESS_RADIUS, metavar="R",
+                    help="metres: success is stopping within R of the target (default %(default)s)")
+    ev.add_argument("--spawn-heading", default="expert", choices=list(SPAWN_HEADINGS),
+                    help="expert: the paper's (the spawn faces along the expert's way in); random: the same "
+                         "positions, a uniform heading from --seed (default %(default)s)")
     ev.add_argument("--quiet", action="store_true")
     ev.add_argument("--imagery", action="store_true",
                     help="the world model instead (mind): VAE reconstruction vs the mean frame, imagery vs copying "
@@ -306,6 +339,13 @@ def main(argv=None) -> int:
     ev.add_argument("--ahead", type=int, default=None,
                     help="with --imagery: actions ahead the imagery predicts (default: the run's imagery.ahead)")
     ev.set_defaults(func=cmd_eval)
+    cp = sub.add_parser("compare", help="paired difference of two evaluations with its 95%% interval and verdict")
+    cp.add_argument("--a", nargs="+", required=True, metavar="EVAL_JSON", help="A's eval files (one per seed)")
+    cp.add_argument("--b", nargs="+", required=True, metavar="EVAL_JSON", help="B's eval files (one per seed)")
+    cp.add_argument("--metric", default="success", help="a per-episode metric (default %(default)s)")
+    cp.add_argument("--level", default="all", choices=[*SPAWN_LEVELS, "all"])
+    cp.add_argument("--lower-is-better", action="store_true", help="the claim 'A beats B' means lower (d_T, d_min)")
+    cp.set_defaults(func=cmd_compare)
     viz = sub.add_parser("viz", help="pictures of a trained agent")
     vsub = viz.add_subparsers(dest="viz_command", required=True)
     ve = vsub.add_parser("episode", help="mental images, GIF with the imagined subgoal, top-down paths of one question")

@@ -80,3 +80,45 @@ def test_eval_cli_writes_json_and_markdown(tiny, mind_run, tmp_path, capsys):
     assert res["variant"] == "mind" and res["nav_stage"] == "bc" and res["max_actions"] == b.eval_max_actions
     assert "| T-10 |" in open(os.path.join(run, "eval", "test-bc-agent.md")).read()
     assert main(["eval", "--run", str(tmp_path / "nope")]) == 2
+
+
+def test_eval_cli_spawn_heading_success_radius_and_compare(mind_run, tmp_path, capsys):
+    run = str(tmp_path / "run")
+    _pretrained_only(mind_run, run)
+    b = budget("smoke")
+    common = ["eval", "--run", run, "--driver", "expert", "--max-actions", "60", "--batch-size", str(b.eval_batch),
+              "--quiet"]
+    capsys.readouterr()
+    # bad input: named, exit 2, nothing written
+    assert main(common + ["--success-radius", "0"]) == 2
+    assert "--success-radius" in capsys.readouterr().err
+    assert not os.path.exists(os.path.join(run, "eval"))
+    with pytest.raises(SystemExit) as e:
+        main(common + ["--spawn-heading", "sideways"])
+    assert e.value.code == 2 and "--spawn-heading" in capsys.readouterr().err
+    paths = {}
+    for heading in ("expert", "random"):
+        assert main(common + ["--limit", "4", "--spawn-heading", heading]) == 0
+        paths[heading] = json.loads(capsys.readouterr().out)["json"]
+    ev = {h: json.load(open(p)) for h, p in paths.items()}
+    assert ev["random"]["spawn_heading"] == "random" and ev["expert"]["success_radius"] == 0.5
+    for e_exp, e_rnd in zip(ev["expert"]["episodes"], ev["random"]["episodes"]):
+        assert (e_exp["question"], e_exp["level"]) == (e_rnd["question"], e_rnd["level"])
+        assert e_rnd["d_0"] == pytest.approx(e_exp["d_0"], abs=1e-5)  # the same positions
+        if e_exp["valid"]:  # the expert turns back to its heading on the spot, then walks the same path
+            assert e_exp["success"] == 1.0 and e_exp["spl"] > 0.9
+            assert e_rnd["d_T"] == pytest.approx(e_exp["d_T"], abs=0.05)
+            assert e_exp["episode_length"] <= e_rnd["episode_length"] <= e_exp["episode_length"] + 20
+    assert any(e["episode_length"] > f["episode_length"]
+               for e, f in zip(ev["random"]["episodes"], ev["expert"]["episodes"]) if e["valid"])
+    # the paired comparison of the two: the expert's path is the same, so d_T ties
+    assert main(["compare", "--a", paths["random"], "--b", paths["expert"], "--metric", "episode_length",
+                 "--lower-is-better"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["difference"] > 0 and got["verdict"] in ("contradicted", "tie")
+    # files of other questions are refused, naming both
+    assert main(common + ["--limit", "2"]) == 0
+    other = json.loads(capsys.readouterr().out)["json"]
+    assert main(["compare", "--a", paths["expert"], "--b", other, "--metric", "d_T"]) == 2
+    err = capsys.readouterr().err
+    assert "different episodes" in err and os.path.basename(other) in err

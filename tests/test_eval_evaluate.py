@@ -98,7 +98,8 @@ def test_random_navigator(setup):
     for e in res["episodes"]:
         assert all(np.isfinite(e[k]) for k in METRIC_NAMES)
         assert e["episode_length"] <= 40
-        assert (e["stop"] == 1.0) == (e["episode_length"] < 40) or e["stop"] == 1.0
+        if e["valid"]:  # (an invalid episode, its spawn missing, is never started: its values are zeros)
+            assert (e["stop"] == 1.0) == (e["episode_length"] < 40) or e["stop"] == 1.0
 
 
 def test_a_limited_evaluation_spreads_its_questions_over_the_split(setup):
@@ -137,3 +138,23 @@ def test_an_experiments_cached_evaluation_is_of_the_questions_it_names(tmp_path,
     again = Experiment(str(tmp_path / "exp"), other, data=tiny, quiet=True, pretrain=mind_run)
     again.evaluate("pretrain", driver="random")
     assert calls == [smoke.eval_limit, smoke.eval_limit - 1]
+
+
+@pytest.mark.parametrize("driver, heading", [("expert", "expert"), ("expert", "random"), ("agent", "expert")])
+def test_the_stream_gives_the_lockstep_metrics(setup, driver, heading):
+    """Streamed through 8 slots (each taking the next of 16 episodes a level once its own ends), the
+    episodes end as the lockstep batches end them: every metric of every valid episode agrees."""
+    ds, _, agent, params = setup
+    # the expert evaluation's sizes (expert_result, evaluate_batch above): their compiled programs
+    kw = dict(max_actions=40, batch_size=8, driver=driver, limit=N_QUESTIONS, spawn_heading=heading)
+    streamed = evaluate(agent, params, ds, "test", stream=True, **kw)
+    lockstep = evaluate(agent, params, ds, "test", stream=False, **kw)
+    lengths = set()
+    for a, b in zip(streamed["episodes"], lockstep["episodes"]):
+        assert (a["question"], a["level"], a["valid"]) == (b["question"], b["level"], b["valid"])
+        if a["valid"]:
+            for m in METRIC_NAMES:
+                assert a[m] == pytest.approx(b[m], abs=1e-4), (m, a, b)
+            lengths.add(a["episode_length"])
+    assert len(lengths) > 1 or driver == "agent"  # slots were refilled at different steps
+    assert streamed["aggregate"]["all"]["n"] > 2 * 8

@@ -18,6 +18,19 @@ the path's history in its hidden state); here the agent starts fresh at the spaw
 it sees itself, which is what behaviour cloning trains (`mindjax.train.bc`) and what an agent
 dropped into a house has. Distances are geodesic on the navigation grid, as EmbodiedQA's are on
 its occupancy grid.
+
+Spawn headings (`spawn_heading`): "expert", the paper's protocol, faces the spawn along the expert's
+way in (the heading its path has at that pose), so walking ahead already heads the right way and a
+blind navigator scores well at T-10; "random" keeps the spawn's position and draws its heading
+uniformly among the 40 of the agent's 9-degree turn lattice through the expert's heading, from the
+evaluation's seed, the question and the level (so every navigator of one evaluation seed meets the
+same headings, whatever the batch). It measures navigation from what the agent sees rather than
+from where the spawn points it. The expert driver then first turns on the spot back to the expert's
+heading (at most 20 turns, the shorter way), then walks its path.
+
+An episode ends with the agent's stop or its last action. The episodes of a level stream through
+`batch_size` slots, each slot starting the next episode as soon as its own has ended
+(`mindjax.eval.stream`), so no step is spent on an episode that has ended.
 """
 
 from __future__ import annotations
@@ -32,7 +45,11 @@ from mindjax.data.expert import SPAWN_LEVELS
 from mindjax.data.loader import Loader
 from mindjax.data.storage import Dataset
 from mindjax.data.questions import QUESTION_TYPES
-from mindjax.eval.metrics import METRIC_NAMES, accuracy_by_type, aggregate, episode_metrics, in_room
+from mindjax.actions import TURN_LEFT, TURN_RIGHT
+from mindjax.eval.stream import stream_episodes
+from mindjax.eval.metrics import (
+    DEFAULT_SUCCESS_RADIUS, METRIC_NAMES, accuracy_by_type, aggregate, check_success_radius, episode_metrics, in_room,
+)
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train.agent import Agent
@@ -40,27 +57,67 @@ from mindjax.train.episodes import run_episodes, scripted_index, spawn_episodes
 from mindjax.train.rewards import RewardConfig
 
 EVAL_MAX_ACTIONS = 100  # EmbodiedQA's evaluation budget
+EVAL_BATCH = 64  # episodes stepped in lockstep: wide enough to amortise each step's dispatch on a CPU
+SPAWN_HEADINGS = ("expert", "random")
+HEADING_TURNS = 40  # 360 / 9 degrees: the headings the agent's turns reach from one heading
+_HEADING_STREAM = 0x4EAD  # the random headings' key stream, apart from the random walker's
+
+
+def check_spawn_heading(spawn_heading: str) -> str:
+    if spawn_heading not in SPAWN_HEADINGS:
+        raise ValueError(f"spawn_heading must be one of {list(SPAWN_HEADINGS)} (got {spawn_heading!r})")
+    return spawn_heading
+
+
+def random_heading_turns(seed: int, question, level):
+    """(B,) int in [0, 40): the random-heading protocol's spawn heading, in 9-degree left turns from
+    the expert's, for questions `question` (B,) at levels `level` (B,) of an evaluation with `seed`."""
+    key = jax.random.fold_in(jax.random.key(seed), _HEADING_STREAM)
+
+    def one(q, lv):
+        return jax.random.randint(jax.random.fold_in(jax.random.fold_in(key, q), lv), (), 0, HEADING_TURNS)
+
+    return jax.vmap(one)(jnp.asarray(question, jnp.int32), jnp.asarray(level, jnp.int32))
+
+
+def turn_spawns(eps, turns):
+    """Episodes `eps` with each spawn turned `turns` (B,) 9-degree steps left, and the expert's
+    actions prefixed with the turns back to its heading (right, or left past half a circle)."""
+    step = 2 * jnp.pi / HEADING_TURNS
+    yaw = eps.start_pose[:, 2] + turns.astype(jnp.float32) * step
+    back = jnp.where(turns <= HEADING_TURNS // 2, turns, HEADING_TURNS - turns)
+    turn = jnp.where(turns <= HEADING_TURNS // 2, TURN_RIGHT, TURN_LEFT)
+    L = eps.expert_actions.shape[1]
+    at = jnp.arange(L + HEADING_TURNS // 2)[None] - back[:, None]
+    tail = jnp.take_along_axis(eps.expert_actions, jnp.clip(at, 0, L - 1), axis=1)
+    expert = jnp.where(at < 0, turn[:, None], jnp.where(at < L, tail, -1)).astype(jnp.int32)
+    start = eps.start_pose.at[:, 2].set(jnp.arctan2(jnp.sin(yaw), jnp.cos(yaw)))
+    return eps.replace(start_pose=start, expert_actions=expert)
 
 
 def evaluate_batch(agent: Agent, env: EQAEnv, params, key, batch, room, level, driver: str = "agent",
-                   record: bool = False):
+                   record: bool = False, success_radius: float = DEFAULT_SUCCESS_RADIUS, turns=None):
     """Metrics (`mindjax.eval.metrics.METRIC_NAMES`, each (B,)) of one batch of episodes from
-    spawn `level` (B,), plus `valid`, the answer's `logits` (B, A) and, with `record`, the trajectory. The scripted drivers
-    (expert, random, forward) share one compiled program: the driver is one of its inputs."""
+    spawn `level` (B,), plus `valid`, the answer's `logits` (B, A) and, with `record`, the trajectory.
+    `turns` (B,) int: spawn headings in 9-degree left turns from the expert's (None: the expert's;
+    `random_heading_turns` draws the random-heading protocol's). The scripted drivers (expert, random,
+    forward) share one compiled program: the driver is one of its inputs."""
     i = scripted_index(driver)
     which = None if i is None else jnp.int32(i)
-    return _evaluate_batch(agent, env, params, key, batch, room, level, which, record)
+    turns = jnp.zeros(level.shape, jnp.int32) if turns is None else jnp.asarray(turns, jnp.int32)
+    return _evaluate_batch(agent, env, params, key, batch, room, level, which, turns, record,
+                           check_success_radius(success_radius))
 
 
-@functools.partial(jax.jit, static_argnames=("agent", "env", "record"))
-def _evaluate_batch(agent, env, params, key, batch, room, level, which, record):
-    eps = spawn_episodes(batch, level, room)
+@functools.partial(jax.jit, static_argnames=("agent", "env", "record", "success_radius"))
+def _evaluate_batch(agent, env, params, key, batch, room, level, which, turns, record, success_radius):
+    eps = turn_spawns(spawn_episodes(batch, level, room), turns)
     traj = run_episodes(agent, env, params, key, eps, rewards=RewardConfig(use_planned=False), greedy=True,
                         driver="agent" if which is None else which, record_frames=record)
     xy = jnp.swapaxes(traj.poses[..., :2], 0, 1)  # (B, T + 1, 2)
     inside = jax.vmap(in_room)(eps.scene.room_rect, eps.room, xy)
     m = episode_metrics(jnp.swapaxes(traj.dist, 0, 1), traj.n_actions, traj.stopped, inside, traj.final_logits,
-                        eps.answer)
+                        eps.answer, xy, success_radius)
     out = {"metrics": m, "valid": eps.valid, "logits": traj.final_logits}
     if record:
         out["trajectory"] = traj
@@ -68,31 +125,52 @@ def _evaluate_batch(agent, env, params, key, batch, room, level, which, record):
 
 
 def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_actions: int = EVAL_MAX_ACTIONS,
-             batch_size: int = 16, seed: int = 0, driver: str = "agent", levels=(0, 1, 2), progress: bool = False,
-             limit: int | None = None) -> dict:
+             batch_size: int = EVAL_BATCH, seed: int = 0, driver: str = "agent", levels=(0, 1, 2),
+             progress: bool = False, limit: int | None = None, success_radius: float = DEFAULT_SUCCESS_RADIUS,
+             spawn_heading: str = "expert", stream: bool = True) -> dict:
     """Every question of `split` (or `limit` of them, `evaluated_questions`) from each spawn level
-    in `levels`: per-episode metrics and the aggregates of `mindjax.eval.metrics.aggregate` (plain
-    means over valid episodes)."""
+    in `levels`, with the spawn headings of `spawn_heading` ("expert" | "random", see the module
+    docstring): per-episode metrics and the aggregates of `mindjax.eval.metrics.aggregate` (plain
+    means over valid episodes). With `stream` (the default) the episodes of a level run through
+    `batch_size` slots that each start the next episode once theirs has ended
+    (`mindjax.eval.stream`); without, in lockstep batches of `batch_size` stepped to the action
+    limit (the same per-episode metrics for a deterministic navigator; the random walker draws
+    other walks)."""
+    success_radius = check_success_radius(success_radius)
+    check_spawn_heading(spawn_heading)
     s = agent.config.image_size
     env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=max_actions))
     loader = Loader(dataset, split, batch_size, target_fields=True)
     idx_all = evaluated_questions(loader.indices, limit)
-    rooms = dataset[split].questions["room"]
+    rooms = jnp.asarray(dataset[split].questions["room"][idx_all])
+    which = scripted_index(driver)
+    which = None if which is None else jnp.int32(which)
     per, lev, val, qidx = {k: [] for k in METRIC_NAMES}, [], [], []
-    chunks = [idx_all[i:i + batch_size] for i in range(0, len(idx_all), batch_size)]
-    work = [(lv, c) for lv in levels for c in chunks]
+    key = jax.random.key(seed)
+    if stream:  # one call per level, the longest first (every call is the same program)
+        work = [(lv, idx_all) for lv in sorted(levels, reverse=True)]
+    else:
+        work = [(lv, idx_all[i:i + batch_size]) for lv in levels for i in range(0, len(idx_all), batch_size)]
     bar = None
     if progress:
         from tqdm.auto import tqdm
-        bar = tqdm(total=len(work), desc=f"eval {split}", unit="batch")
-    key = jax.random.key(seed)
+        bar = tqdm(total=len(work), desc=f"eval {split}", unit="level" if stream else "batch")
     for i, (lv, idx) in enumerate(work):
         n = len(idx)
-        pad = np.r_[idx, np.resize(idx, batch_size - n)].astype(np.int32)
-        valid = np.r_[np.ones(n, bool), np.zeros(batch_size - n, bool)]
-        batch = loader.batch(pad, valid)
-        out = evaluate_batch(agent, env, params, jax.random.fold_in(key, i), batch, jnp.asarray(rooms[pad]),
-                             jnp.full((batch_size,), lv, jnp.int32), driver=driver)
+        size = n if stream else batch_size
+        pad = np.r_[idx, np.resize(idx, size - n)].astype(np.int32)
+        lvs = jnp.full((size,), lv, jnp.int32)
+        turns = random_heading_turns(seed, pad, lvs) if spawn_heading == "random" else None
+        batch = loader.batch(pad, np.arange(size) < n)
+        if stream:
+            eps = turn_spawns(spawn_episodes(batch, lvs, jnp.asarray(rooms[:n])), jnp.zeros(size, jnp.int32)
+                              if turns is None else turns)
+            out = stream_episodes(agent, env, params, jax.random.fold_in(key, lv), eps, which, batch_size,
+                                  success_radius)
+        else:
+            room = jnp.asarray(dataset[split].questions["room"][pad])
+            out = evaluate_batch(agent, env, params, jax.random.fold_in(key, i), batch, room, lvs, driver=driver,
+                                 success_radius=success_radius, turns=turns)
         out = jax.device_get(out)
         for k in METRIC_NAMES:
             per[k].append(np.asarray(out["metrics"][k])[:n])
@@ -103,6 +181,9 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
             bar.update(1)
     if bar is not None:
         bar.close()
+    order = np.lexsort((np.concatenate(qidx), np.concatenate(lev)))  # level-major, then the split's order
+    lev, val, qidx = [np.concatenate(lev)[order]], [np.concatenate(val)[order]], [np.concatenate(qidx)[order]]
+    per = {k: [np.concatenate(v)[order]] for k, v in per.items()}
     per = {k: np.concatenate(v) if v else np.zeros(0, np.float32) for k, v in per.items()}
     level = np.concatenate(lev) if lev else np.zeros(0, np.int32)
     valid = np.concatenate(val) if val else np.zeros(0, bool)
@@ -111,7 +192,8 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
     episodes = [{"question": int(q), "level": SPAWN_LEVELS[int(lv)], "type": QUESTION_TYPES[int(t)], "valid": bool(v),
                  **{k: float(per[k][j]) for k in METRIC_NAMES}}
                 for j, (q, lv, t, v) in enumerate(zip(question, level, qtype, valid))]
-    return {"split": split, "driver": driver, "max_actions": max_actions, "aggregate": aggregate(per, level, valid),
+    return {"split": split, "driver": driver, "max_actions": max_actions, "success_radius": success_radius,
+            "spawn_heading": spawn_heading, "seed": seed, "aggregate": aggregate(per, level, valid),
             "by_type": accuracy_by_type(per["accuracy"], qtype, level, valid, chance_accuracy(dataset), QUESTION_TYPES),
             "episodes": episodes}
 

@@ -107,6 +107,12 @@ class EQAEnv:
 
     def reset(self, key: jax.Array, scene: SceneArrays, episode: Episode) -> State:
         del key  # the episode fixes the start; the key is taken for API symmetry with wrappers
+        state = self.begin(scene, episode, obs=None)
+        return state.replace(obs=self.observe(scene, state.pose))
+
+    def begin(self, scene: SceneArrays, episode: Episode, obs: Optional[Frame]) -> State:
+        """`reset`'s state with `obs` in place of the first frame (unrendered): for a caller that
+        starts some episodes of a batch mid-stream and renders every slot once afterwards."""
         if episode.distance is None:
             df = distance_field(scene.free, scene.grid_origin, scene.cell_size, episode.target_xy)
         else:
@@ -121,7 +127,7 @@ class EQAEnv:
             "steps": jnp.int32(0), "dist_to_target": dist, "d_0": dist, "r_p": zero,
         }
         return State(
-            data=data, obs=self.observe(scene, data.qpos[:3]), reward=zero, done=jnp.bool_(False),
+            data=data, obs=obs, reward=zero, done=jnp.bool_(False),
             metrics={"dist_to_target": dist, "r_p": zero}, info=info, scene=scene, target=df,
         )
 
