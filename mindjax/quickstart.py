@@ -129,14 +129,14 @@ def _fmt(v):
 def _write_report(out, results, pics, timings):
     from mindjax.eval.metrics import by_type_markdown
 
-    rows = ["| agent | level | n | d_0 | d_T | d_delta | d_min | stop | episode length | accuracy | MRR |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+    cols = ("d_0", "d_T", "d_delta", "d_min", "success", "spl", "stop", "episode_length", "accuracy", "reciprocal_rank")
+    rows = ["| agent | level | n | d_0 | d_T | d_delta | d_min | success | SPL | stop | episode length | accuracy | MRR |",
+            "|---" * (len(cols) + 3) + "|"]
     for variant, res in results.items():
         for lv, a in res["aggregate"].items():
             who = variant if res["driver"] == "expert" else f"{variant} ({res['nav_stage']})"
             rows.append(f"| {who} | {lv} | {a['n']} | " + " | ".join(
-                _fmt(a[k]) for k in ("d_0", "d_T", "d_delta", "d_min", "stop", "episode_length", "accuracy",
-                                     "reciprocal_rank")) + " |")
+                _fmt(a[k]) for k in cols) + " |")
     rel = lambda p: os.path.relpath(p, out)  # noqa: E731
     text = [
         "# mindjax quickstart", "",

@@ -1,48 +1,62 @@
-"""An experiment's verdict on a claim ('a beats b') follows from the two means and their spreads
-over seeds: the sign of the gap says supported or not, and a gap within the larger standard
-deviation is marked so; the report line carries the verdict the results hold."""
+"""An experiment's claim ('a beats b') carries the paired difference of its two rows' per-episode
+values, its 95% interval and the verdict read from it (`mindjax.eval.intervals`); the report line
+shows them; rows evaluated on other questions are refused."""
 
+import numpy as np
 import pytest
 
-from mindjax.experiments.common import claims_markdown, compare, mean_std
+from mindjax.eval.intervals import PairingError, paired_difference, verdict
+from mindjax.experiments.common import claims_markdown, compare, episode_file, records_from_file, summarise
 
 
-def expected_verdict(a, b, higher_is_better):
-    """The verdict written out from its definition, apart from `compare`."""
-    if a["mean"] is None or b["mean"] is None:
-        return "untested (no valid episodes)"
-    gap = a["mean"] - b["mean"] if higher_is_better else b["mean"] - a["mean"]
-    within = abs(gap) <= max(a["std"] or 0.0, b["std"] or 0.0)
-    if gap > 0:
-        return "weakly supported (within one std)" if within else "supported"
-    return "not supported (within one std)" if within else "not supported"
+def _records(seed_means, q=60, shift_q=0, rng_seed=0):
+    """Records (one per seed) of a row whose seed s ends d_T = mean_s + the question's difficulty."""
+    rng = np.random.default_rng(rng_seed)
+    difficulty = np.random.default_rng(99).uniform(0, 2, q)
+    out = []
+    for m in seed_means:
+        d = difficulty + m + rng.normal(0, 0.02, q)
+        out.append({"aggregate": {}, "episodes": {
+            "question": (np.arange(q) + shift_q).tolist(), "level": (np.arange(q) % 3).tolist(),
+            "valid": [True] * q, "d_T": d.tolist(), "success": (d < 1.0).astype(float).tolist()}})
+    return out
 
 
-CASES = [  # (a's seeds, b's seeds, higher is better) -> every verdict, both directions of "better"
-    ([0.50, 0.52, 0.54], [0.30, 0.31, 0.32], True),   # clear win
-    ([0.50, 0.52, 0.54], [0.30, 0.31, 0.32], False),  # the same numbers where lower is better: clear loss
-    ([0.40, 0.60], [0.45, 0.50], True),                # a ahead by less than its spread
-    ([0.40, 0.60], [0.55, 0.56], True),                # a behind by less than its spread
-    ([1.9, 2.0, 2.1], [1.2, 1.3, 1.1], False),         # d_T: a farther from the target by more than the spread
-    ([1.2, 1.3, 1.1], [1.9, 2.0, 2.1], False),         # d_T: a nearer
-    ([0.3], [0.3], True),                              # a tie is not support
-]
+def expected(a, b, metric, level, higher):
+    """The claim written out from its definition, apart from `compare`."""
+    d = paired_difference([r["episodes"] for r in a], [r["episodes"] for r in b], metric, level, higher)
+    return d["verdict"], d["interval"]
 
 
-@pytest.mark.parametrize("a_seeds, b_seeds, higher_is_better", CASES)
-def test_the_verdict_follows_the_gap_and_the_spread(a_seeds, b_seeds, higher_is_better):
-    a, b = mean_std(a_seeds), mean_std(b_seeds)
-    c = compare("a beats b", "A", a, "B", b, higher_is_better)
-    assert c["verdict"] == expected_verdict(a, b, higher_is_better)
-    assert c["gap"] == pytest.approx((a["mean"] - b["mean"]) * (1 if higher_is_better else -1))
+@pytest.mark.parametrize("a_means, b_means, higher, want", [
+    ([0.50, 0.52, 0.54], [0.80, 0.81, 0.82], False, "supported"),    # d_T: a nearer on every question
+    ([0.50, 0.52, 0.54], [0.80, 0.81, 0.82], True, "contradicted"),  # the same numbers where higher is better
+    ([0.2, 0.9], [0.5, 0.6], False, "tie"),                          # a's seeds disagree: within the noise
+])
+def test_a_claim_carries_the_paired_difference_and_its_verdict(a_means, b_means, higher, want):
+    a, b = _records(a_means), _records(b_means, rng_seed=1)
+    c = compare("a beats b", "A", a, "B", b, "d_T", "all", higher_is_better=higher)
+    assert c["verdict"] == want == expected(a, b, "d_T", "all", higher)[0]
+    assert c["interval"] == expected(a, b, "d_T", "all", higher)[1]
+    assert c["difference"] == pytest.approx(np.mean(a_means) - np.mean(b_means), abs=0.01)
+    assert verdict(c["interval"], higher) == c["verdict"]
     (line,) = claims_markdown([c])
-    assert line.startswith(f"- **{c['verdict']}** — a beats b: A ")
+    lo, hi = c["interval"]
+    assert line == (f"- **{want}** — a beats b: A {c['a']['mean']:.3f} vs B {c['b']['mean']:.3f}; "
+                    f"difference {c['difference']:.3f} [{lo:.3f}, {hi:.3f}]")
 
 
-def test_every_verdict_is_reached_and_missing_numbers_are_untested():
-    got = {compare("c", "A", mean_std(a), "B", mean_std(b), hib)["verdict"] for a, b, hib in CASES}
-    assert got == {"supported", "not supported", "weakly supported (within one std)",
-                   "not supported (within one std)"}
-    none = {"mean": None, "std": None}
-    assert compare("c", "A", none, "B", mean_std([0.1]))["verdict"] == "untested (no valid episodes)"
-    assert compare("c", "A", mean_std([0.1]), "B", none)["verdict"] == "untested (no valid episodes)"
+def test_rows_of_other_questions_are_refused_and_the_file_round_trips():
+    a, b = _records([0.5, 0.6]), _records([0.5], shift_q=3)
+    with pytest.raises(PairingError, match="different episodes"):
+        compare("c", "A", a, "B", b, "d_T")
+    with pytest.raises(PairingError, match="rows/B"):
+        episode_file({"rows": {"A": a, "B": b}})
+    c = _records([0.7, 0.8, 0.9])
+    f = episode_file({"rows": {"A": a, "C": c}})
+    back = records_from_file(f, "rows")
+    assert summarise(back, ("d_T",)) == summarise({"A": a, "C": c}, ("d_T",))
+    s = summarise({"A": a}, ("d_T", "success"))["A"]
+    assert set(s) == {"T-10", "T-30", "T-50", "all"} and s["all"]["d_T"]["n"] == 2 * 60
+    lo, hi = s["all"]["d_T"]["interval"]
+    assert lo < s["all"]["d_T"]["mean"] < hi

@@ -139,12 +139,12 @@ def test_learning_curves(tmp_path):
 
 
 def test_fewshot(tmp_path):
-    rng = np.random.default_rng(0)
-    results = {m: {n: list(rng.uniform(0.2, 0.6, 3) + b * np.log2(n / 50)) for n in (50, 100, 200, 400)}
+    results = {m: {n: {"mean": float(0.4 + b * np.log2(n / 50)), "interval": [0.3, 0.5 + b]} for n in (50, 100, 200, 400)}
                for m, b in (("PACMAN", 0.02), ("MIND", 0.05))}
-    results["MIND"][400].append(None)
+    results["MIND"][400] = {"mean": None, "interval": [None, None]}  # a size with no valid episode: left out
     p = plot_fewshot(str(tmp_path / "f.png"), results, "qa_acc_T10", ylabel="QA accuracy")
-    assert iio.imread(p).ndim == 3
+    img = iio.imread(p)
+    assert img.ndim == 3 and img[..., :3].std() > 10  # lines and bands drawn, not a blank canvas
 
 
 def test_future_frames_at_the_next_planner_step():

@@ -8,11 +8,14 @@ import os
 
 from mindjax.experiments import common
 from mindjax.experiments.common import (
-    Experiment, budget, claims_markdown, compare, over_seeds, table_markdown, write_report,
+    Experiment, budget, claims_markdown, compare, episode_file, summarise, table_markdown, write_report,
 )
 
 VARIANTS = {"MIND (BC+A2C)": (), "MIND (BC+A2C) -r_p": ("use_progressive",), "MIND (BC+A2C) -r_m": ("use_planned",),
             "MIND (BC+A2C) -r_p -r_m": ("use_progressive", "use_planned")}
+
+
+METRICS = ("accuracy", "d_delta", "success", "d_T")
 
 
 def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None) -> dict:
@@ -29,27 +32,36 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, p
             extra = {f"a2c.rewards.{o}": False for o in off}
             exp.train(run_name, "mind", ("a2c",), seed, extra=extra, init_from=bc_run)
             rows[name].append(exp.evaluate(run_name, "a2c", seed=seed))
-    g = lambda row, m: over_seeds(rows[row], m, "all")  # noqa: E731
     claims = []
     for m in ("accuracy", "d_delta"):
-        claims.append(compare(f"without r_p and r_m, A2C does worse than BC alone ({m}, all levels)", "MIND (BC)",
-                              g("MIND (BC)", m), "MIND (BC+A2C) -r_p -r_m", g("MIND (BC+A2C) -r_p -r_m", m)))
-        claims.append(compare(f"r_m helps more than r_p: -r_p beats -r_m ({m}, all levels)", "MIND (BC+A2C) -r_p",
-                              g("MIND (BC+A2C) -r_p", m), "MIND (BC+A2C) -r_m", g("MIND (BC+A2C) -r_m", m)))
+        claims.append(compare(f"C6: without r_p and r_m, A2C does worse than BC alone ({m}, all levels)", "MIND (BC)",
+                              rows["MIND (BC)"], "MIND (BC+A2C) -r_p -r_m", rows["MIND (BC+A2C) -r_p -r_m"], m))
+        claims.append(compare(f"C7: r_m helps more than r_p: -r_p beats -r_m ({m}, all levels)", "MIND (BC+A2C) -r_p",
+                              rows["MIND (BC+A2C) -r_p"], "MIND (BC+A2C) -r_m", rows["MIND (BC+A2C) -r_m"], m))
         for name in list(VARIANTS)[1:]:
-            claims.append(compare(f"all rewards beat {name} ({m}, all levels)", "MIND (BC+A2C)", g("MIND (BC+A2C)", m),
-                                  name, g(name, m)))
-    results = {"rows": rows, "claims": claims, "budget": exp.budget.name, "wall_s": exp.wall()}
+            claims.append(compare(f"all rewards beat {name} ({m}, all levels)", "MIND (BC+A2C)", rows["MIND (BC+A2C)"],
+                                  name, rows[name], m))
+    results = {"experiment": "ablation", "budget": exp.budget.name, "wall_s": exp.wall(), **exp.about(),
+               "rows": {k: [r["aggregate"] for r in v] for k, v in rows.items()},
+               "intervals": {"rows": summarise(rows, METRICS)}, "claims": claims,
+               "episodes": episode_file({"rows": rows})}
     exp.write("results.json", results)
-    _plot(exp, rows)
-    lines = ["## QA accuracy", "", *table_markdown(rows, ("accuracy",)), "",
-             "## d_delta (m)", "", *table_markdown(rows, ("d_delta",)), "", "![ablation](ablation.png)", "",
-             "## The paper's claims", "", *claims_markdown(claims)]
-    write_report(exp, "Reward ablation (Figure 5) on mindjax houses", lines)
+    _plot(os.path.join(exp.out, "ablation.png"), results["intervals"]["rows"])
+    write_report(exp, "Reward ablation (Figure 5) on mindjax houses", report_lines(results))
     return results
 
 
-def _plot(exp, rows):
+def report_lines(results: dict, picture: str = "ablation.png") -> list:
+    summary = results["intervals"]["rows"]
+    lines = []
+    for m, title in (("accuracy", "QA accuracy"), ("d_delta", "d_delta (m)"), ("success", "success"),
+                     ("d_T", "d_T (m)")):
+        lines += [f"#### {title}", "", *table_markdown(summary, (m,)), ""]
+    return lines + ([f"![ablation]({picture})", ""] if picture else []) + [
+        "### The paper's claims", "", *claims_markdown(results["claims"])]
+
+
+def _plot(path, summary):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -57,19 +69,21 @@ def _plot(exp, rows):
     import numpy as np
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), dpi=110)
-    names = list(rows)
+    names = list(summary)
     for ax, m in zip(axes, ("accuracy", "d_delta")):
         for j, lv in enumerate(("T-10", "T-30", "T-50")):
-            ms = [over_seeds(rows[n], m, lv) for n in names]
-            mean = [x["mean"] if x["mean"] is not None else np.nan for x in ms]
-            std = [x["std"] if x["std"] is not None else 0.0 for x in ms]
-            ax.bar(np.arange(len(names)) + (j - 1) * 0.27, mean, 0.27, yerr=std, label=lv, capsize=2)
+            cells = [summary[n][lv][m] for n in names]
+            mean = np.array([c["mean"] if c["mean"] is not None else np.nan for c in cells])
+            lo = np.array([c["interval"][0] if c["interval"][0] is not None else np.nan for c in cells])
+            hi = np.array([c["interval"][1] if c["interval"][1] is not None else np.nan for c in cells])
+            ax.bar(np.arange(len(names)) + (j - 1) * 0.27, mean, 0.27, label=lv, capsize=2,
+                   yerr=np.nan_to_num(np.stack([mean - lo, hi - mean])))
         ax.set_xticks(np.arange(len(names)))
         ax.set_xticklabels([n.replace("MIND (BC+A2C)", "A2C") for n in names], rotation=20, fontsize=7)
-        ax.set_title(m)
+        ax.set_title(f"{m} (bars: 95% interval over questions and seeds)", fontsize=8)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(exp.out, "ablation.png"))
+    fig.savefig(path)
     plt.close(fig)
 
 

@@ -82,7 +82,7 @@ BUDGETS = {
                    "a2c.max_actions": 60, "reinforce.max_actions": 60, "a2c.batch_size": 16,
                    "reinforce.batch_size": 16, "a2c.value_coef": 0.05,
                    "dagger.max_actions": 60, "dagger.batch_size": 16, "dagger.spawn_levels": ["T-10"]},
-                  eval_max_actions=100, eval_limit=100, eval_batch=16, fewshot_sizes=(50, 100, 200, 400)),
+                  eval_max_actions=100, eval_limit=None, eval_batch=64, fewshot_sizes=(50, 100, 200, 400)),
     # the paper's scale: its preset, its model sizes, long schedules (accelerators)
     "full": Budget("full", "paper", "paper", (0, 1, 2),
                    {"perception": 20000, "vae": 20000, "imagery": 20000, "qa": 10000, "bc": 20000, "a2c": 20000,
@@ -178,34 +178,50 @@ class Experiment:
             return self.pretrain_from
         return self.train("pretrain", "mind", PRETRAIN_STAGES, seed=0, init_from=None)
 
-    def evaluate(self, name: str, nav_stage: Optional[str] = None, driver: str = "agent", seed: int = 0) -> dict:
-        """Aggregated test metrics of a run's navigator (cached in the run's eval/ folder); `seed`
-        draws the evaluation's randomness (the random navigator), one per navigator seed."""
+    def evaluate(self, name: str, nav_stage: Optional[str] = None, driver: str = "agent", seed: int = 0,
+                 spawn_heading: str = "expert") -> dict:
+        """{"aggregate", "episodes"} of a run's navigator on the test split (cached in the run's
+        eval/ folder): the aggregates of `mindjax.eval.metrics.aggregate` and the per-episode values
+        the intervals need (`compact_episodes`). `seed` draws the evaluation's randomness (the random
+        navigator, the random spawn headings), one per navigator seed."""
         from mindjax.data.loader import Loader
         from mindjax.eval.evaluate import evaluate, evaluated_questions, load_agent, write_eval
+        from mindjax.eval.metrics import DEFAULT_SUCCESS_RADIUS
 
-        tag = f"{nav_stage or 'last'}-{driver}"
+        tag = f"{nav_stage or 'last'}-{driver}" + ("" if spawn_heading == "expert" else f"-{spawn_heading}-heading")
         written = os.path.join(self.out, name)  # never into a --pretrain run: it is read only
         os.makedirs(written, exist_ok=True)
         cache = os.path.join(written, f"eval-{tag}.json")
         b = self.budget
-        # what the cached aggregate is of: reused only for the same questions, actions and seed
+        # what the cached result is of: reused only for the same questions, actions, seed and protocol
         key = {"questions": [int(q) for q in evaluated_questions(Loader(self.ds, "test", 1).indices, b.eval_limit)],
-               "max_actions": b.eval_max_actions, "seed": seed}
+               "max_actions": b.eval_max_actions, "seed": seed, "spawn_heading": spawn_heading,
+               "success_radius": DEFAULT_SUCCESS_RADIUS}
         if os.path.isfile(cache):
             with open(cache) as f:
                 old = json.load(f)
-            if all(old.get(k) == v for k, v in key.items()):
-                return old["aggregate"]
+            if all(old.get(k) == v for k, v in key.items()) and "episodes" in old:
+                return {"aggregate": old["aggregate"], "episodes": old["episodes"]}
         agent, params, info = load_agent(self.run(name), nav_stage, need_navigator=driver == "agent")
         res = evaluate(agent, params, self.ds, "test", max_actions=b.eval_max_actions, batch_size=b.eval_batch,
-                       driver=driver, limit=b.eval_limit, seed=seed)
+                       driver=driver, limit=b.eval_limit, seed=seed, spawn_heading=spawn_heading,
+                       success_radius=DEFAULT_SUCCESS_RADIUS)
         res.update(run=self.run(name), nav_stage=info["nav_stage"], variant=info["variant"])
         write_eval(written, res)
+        got = {"aggregate": res["aggregate"], "episodes": compact_episodes(res)}
         with open(cache + ".tmp", "w") as f:
-            json.dump({**key, "aggregate": res["aggregate"]}, f)
+            json.dump({**key, **got}, f)
         os.replace(cache + ".tmp", cache)
-        return res["aggregate"]
+        return got
+
+    def about(self) -> dict:
+        """What a results file records of its setting: the dataset and the evaluation protocol."""
+        from mindjax.eval.metrics import DEFAULT_SUCCESS_RADIUS
+
+        return {"dataset": {"preset": self.ds.config.preset, "seed": self.ds.manifest.get("seed"),
+                            "test_questions": len(self.ds["test"])},
+                "seeds": list(self.budget.seeds), "eval_max_actions": self.budget.eval_max_actions,
+                "eval_limit": self.budget.eval_limit, "success_radius": DEFAULT_SUCCESS_RADIUS}
 
     def write(self, name: str, obj: Any) -> str:
         p = os.path.join(self.out, name)
@@ -239,51 +255,88 @@ def _json_default(x):
 
 # ----------------------------------------------------------------------------- numbers
 
-def mean_std(values: Sequence[Optional[float]]) -> dict:
-    v = [float(x) for x in values if x is not None and math.isfinite(x)]
-    if not v:
-        return {"mean": None, "std": None, "n": 0}
-    return {"mean": float(np.mean(v)), "std": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0, "n": len(v)}
+def compact_episodes(result: dict) -> dict:
+    """The per-episode values of an `evaluate` result as lists ({"question", "level", "valid",
+    metric...}, metrics rounded to 4 decimals): what an experiment's results file keeps."""
+    from mindjax.eval.intervals import episode_arrays
+
+    arr = episode_arrays(result)
+    out = {"question": arr["question"].tolist(), "level": arr["level"].tolist(), "valid": arr["valid"].tolist()}
+    for k, v in arr.items():
+        if k not in out:
+            out[k] = [round(float(x), 4) for x in v]
+    return out
 
 
-def over_seeds(aggs: Sequence[dict], metric: str, level: str) -> dict:
-    return mean_std([a[level][metric] for a in aggs])
+def episode_file(groups: dict) -> dict:
+    """The per-episode values of every record of groups {field: {row: [records]}} in one compact
+    object: the episodes' questions, levels and validity once ("index"), then per field, row and
+    seed the metrics' lists. Refused (PairingError) unless every record holds the same episodes."""
+    from mindjax.eval.intervals import check_paired
+
+    runs = {f"{field}/{row}": [r["episodes"] for r in recs] for field, rows in groups.items()
+            for row, recs in rows.items()}
+    check_paired(runs)
+    first = next(iter(runs.values()))[0]
+    index = {k: first[k] for k in ("question", "level", "valid")}
+    return {"index": index, **{field: {row: [{k: v for k, v in r["episodes"].items() if k not in index} for r in recs]
+                                       for row, recs in rows.items()} for field, rows in groups.items()}}
 
 
-def fmt(ms: dict, digits: int = 3) -> str:
-    if ms["mean"] is None:
-        return "–"
-    return f"{ms['mean']:.{digits}f} ± {ms['std']:.{digits}f}"
+def records_from_file(episodes: dict, field: str) -> dict:
+    """{row: [records]} of one field of an `episode_file` object, each record {"episodes": ...}
+    with the index put back (what `compare` and `summarise` read)."""
+    return {row: [{"episodes": {**episodes["index"], **r}} for r in recs] for row, recs in episodes[field].items()}
 
 
-def compare(claim: str, a_name: str, a: dict, b_name: str, b: dict, higher_is_better: bool = True) -> dict:
-    """One claim 'a beats b': supported when a's mean is better; 'clearly' when the gap exceeds
-    the larger of the two standard deviations over seeds."""
-    if a["mean"] is None or b["mean"] is None:
-        return {"claim": claim, "verdict": "untested (no valid episodes)", "a": a, "b": b}
-    gap = (a["mean"] - b["mean"]) * (1 if higher_is_better else -1)
-    spread = max(a["std"] or 0.0, b["std"] or 0.0)
-    if gap > 0:
-        verdict = "supported" if gap > spread else "weakly supported (within one std)"
-    else:
-        verdict = "not supported" if -gap > spread else "not supported (within one std)"
-    return {"claim": claim, "verdict": verdict, "a": a, "b": b, "a_name": a_name, "b_name": b_name, "gap": gap}
+def episodes_of(records: Sequence[dict]) -> list:
+    """The per-episode values of a row's records (one per seed)."""
+    return [r["episodes"] for r in records]
+
+
+def summarise(rows: dict, metrics: Sequence[str], levels: Sequence[str] = (*LEVELS, "all")) -> dict:
+    """{row: {level: {metric: {"mean", "interval", "n_seeds", "n"}}}} of rows {name: [records]}:
+    each row's mean with its 95% interval over questions and seeds (`mindjax.eval.intervals`)."""
+    from mindjax.eval.intervals import bootstrap_mean
+
+    return {name: {lv: {m: bootstrap_mean(episodes_of(recs), m, lv) for m in metrics} for lv in levels}
+            for name, recs in rows.items()}
+
+
+def compare(claim: str, a_name: str, a_records: Sequence[dict], b_name: str, b_records: Sequence[dict],
+            metric: str, level: str = "all", higher_is_better: bool = True) -> dict:
+    """One claim 'a beats b' on `metric` at `level`: the paired difference mean(a) - mean(b), its
+    95% interval over questions and seeds, and the verdict it gives (`mindjax.eval.intervals`)."""
+    from mindjax.eval.intervals import paired_difference
+
+    d = paired_difference(episodes_of(a_records), episodes_of(b_records), metric, level, higher_is_better,
+                          names=(a_name, b_name))
+    return {"claim": claim, "a_name": a_name, "b_name": b_name, **d}
 
 
 def claims_markdown(claims: Sequence[dict]) -> list[str]:
+    """One line per claim: its verdict, the two means and the paired difference with its interval."""
+    from mindjax.eval.intervals import fmt_interval
+
     out = []
     for c in claims:
-        nums = f"{c.get('a_name', 'A')} {fmt(c['a'])} vs {c.get('b_name', 'B')} {fmt(c['b'])}"
+        a, b = c["a"]["mean"], c["b"]["mean"]
+        nums = (f"{c['a_name']} {'–' if a is None else f'{a:.3f}'} vs {c['b_name']} {'–' if b is None else f'{b:.3f}'}; "
+                f"difference {fmt_interval(c['difference'], c['interval'])}")
         out.append(f"- **{c['verdict']}** — {c['claim']}: {nums}")
     return out
 
 
-def table_markdown(rows: dict, metrics: Sequence[str], levels: Sequence[str] = LEVELS) -> list[str]:
-    """rows: name -> list of aggregates (one per seed) -> a Markdown table of mean ± std."""
+def table_markdown(summary: dict, metrics: Sequence[str], levels: Sequence[str] = LEVELS) -> list[str]:
+    """summary (`summarise`'s) -> a Markdown table: one row per method, mean [95% interval] per
+    metric and level."""
+    from mindjax.eval.intervals import fmt_interval
+
     head = "| method | " + " | ".join(f"{m} {lv}" for m in metrics for lv in levels) + " |"
     out = [head, "|---|" + "---|" * (len(metrics) * len(levels))]
-    for name, aggs in rows.items():
-        out.append(f"| {name} | " + " | ".join(fmt(over_seeds(aggs, m, lv)) for m in metrics for lv in levels) + " |")
+    for name, per in summary.items():
+        cells = [fmt_interval(per[lv][m]["mean"], per[lv][m]["interval"], 2) for m in metrics for lv in levels]
+        out.append(f"| {name} | " + " | ".join(cells) + " |")
     return out
 
 

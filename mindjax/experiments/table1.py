@@ -1,5 +1,6 @@
-"""The paper's Table 1 on mindjax houses: navigation d_delta and QA accuracy at T-10/30/50 on
-the test split, mean ± std over seeds, for
+"""The paper's Table 1 on mindjax houses: navigation (success, SPL, d_T, d_delta, d_min, stop) and QA
+accuracy at T-10/30/50 on the test split, each a mean with its 95% interval over questions and
+seeds, under the paper's spawn headings and under random ones (the heading control), for
 
     Blindfold              question-only answerer (bag of words), blind navigator (BC)
     PACMAN (BC)            PACMAN (BC+DAgger)   PACMAN (BC+REINFORCE)    PACMAN (BC+A2C)
@@ -18,65 +19,108 @@ import os
 
 from mindjax.experiments import common
 from mindjax.experiments.common import (
-    Experiment, budget, claims_markdown, compare, over_seeds, table_markdown, write_report,
+    Experiment, budget, claims_markdown, compare, episode_file, summarise, table_markdown, write_report,
 )
 
 LEVELS_CLAIMED = ("T-10", "T-30")
+ROWS = ("Blindfold", "PACMAN (BC)", "PACMAN (BC+DAgger)", "PACMAN (BC+REINFORCE)", "PACMAN (BC+A2C)", "MIND (BC)",
+        "MIND (BC+DAgger)", "MIND (BC+A2C)", "forward-only", "random", "oracle navigation (expert + QA)")
+ORACLE = ROWS[-1]
+ONE_EVALUATION = (ORACLE, "forward-only")  # the rows with nothing trained per seed
+LEARNED = ROWS[1:8]
+WALKERS = ("forward-only", "random")
+# what each table shows, in its order: (metric, title)
+TABLES = (("success", "success (stopped within the success radius; higher is better)"),
+          ("spl", "SPL (success weighted by path length; higher is better)"),
+          ("d_T", "d_T (m, lower is better)"),
+          ("d_delta", "d_delta (m, higher is better)"),
+          ("d_min", "d_min (m, lower is better)"),
+          ("oracle_success", "oracle success (came within the radius; higher is better)"),
+          ("stop", "stop rate (episodes the navigator ended itself)"),
+          ("episode_length", "actions per episode"),
+          ("accuracy", "QA accuracy"))
+PROTOCOLS = {"rows": "expert", "rows_random_heading": "random"}
+
+
+def _evaluate_rows(exp: Experiment, spawn_heading: str) -> dict:
+    """{row: [record per seed]} of every Table 1 row under one spawn-heading protocol."""
+    rows = {k: [] for k in ROWS}
+    # the ceiling: the shared pretraining's answerer behind the dataset's expert (no navigator trained);
+    # forward-only has no randomness and the same answerer, so it too is one evaluation, not one per seed
+    for row, driver in ((ORACLE, "expert"), ("forward-only", "forward")):
+        rows[row].append(exp.evaluate("pretrain", driver=driver, spawn_heading=spawn_heading))
+    for seed in exp.budget.seeds:
+        ev = lambda run, stage, driver="agent": exp.evaluate(run, stage, driver, seed, spawn_heading)  # noqa: E731
+        rows["Blindfold"].append(ev(f"blindfold-s{seed}", "bc"))
+        for stage, label in (("bc", "BC"), ("dagger", "BC+DAgger"), ("reinforce", "BC+REINFORCE"), ("a2c", "BC+A2C")):
+            rows[f"PACMAN ({label})"].append(ev(f"pacman-s{seed}", stage))
+        for stage, label in (("bc", "BC"), ("dagger", "BC+DAgger"), ("a2c", "BC+A2C")):
+            rows[f"MIND ({label})"].append(ev(f"mind-s{seed}", stage))
+        rows["random"].append(ev(f"mind-s{seed}", "bc", "random"))
+    return rows
+
+
+def _claims(rows: dict, random_rows: dict) -> list:
+    claims = []
+    for lv in LEVELS_CLAIMED:
+        for base in ("PACMAN (BC+REINFORCE)", "PACMAN (BC+A2C)"):
+            claims.append(compare(f"MIND (BC+A2C) has a better d_delta than {base} at {lv}", "MIND (BC+A2C)",
+                                  rows["MIND (BC+A2C)"], base, rows[base], "d_delta", lv))
+    for lv in ("T-10", "T-30", "T-50"):
+        claims.append(compare(f"MIND (BC+A2C) answers better than PACMAN (BC+REINFORCE) at {lv}", "MIND (BC+A2C)",
+                              rows["MIND (BC+A2C)"], "PACMAN (BC+REINFORCE)", rows["PACMAN (BC+REINFORCE)"],
+                              "accuracy", lv))
+    claims.append(compare("MIND (BC) has a better d_delta than PACMAN (BC+REINFORCE) (all levels)", "MIND (BC)",
+                          rows["MIND (BC)"], "PACMAN (BC+REINFORCE)", rows["PACMAN (BC+REINFORCE)"], "d_delta"))
+    claims.append(compare("RL fine-tuning boosts answering: MIND (BC+A2C) vs MIND (BC) (all levels)", "MIND (BC+A2C)",
+                          rows["MIND (BC+A2C)"], "MIND (BC)", rows["MIND (BC)"], "accuracy"))
+    for scripted in WALKERS:
+        claims.append(compare(f"MIND (BC+A2C) navigates better than the {scripted} baseline (d_T, all levels)",
+                              "MIND (BC+A2C)", rows["MIND (BC+A2C)"], scripted, rows[scripted], "d_T",
+                              higher_is_better=False))
+    # the heading control: what is left of each learned row's lead once the spawn no longer points the way
+    for scripted in ("random", "Blindfold"):
+        for lv in ("T-10", "T-30", "T-50"):
+            claims.append(compare(f"with random spawn headings, MIND (BC+A2C) succeeds more often than {scripted} at {lv}",
+                                  "MIND (BC+A2C)", random_rows["MIND (BC+A2C)"], scripted, random_rows[scripted],
+                                  "success", lv))
+    return claims
 
 
 def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None) -> dict:
     exp = Experiment(out, budget(budget_name), data, quiet, workers, pretrain)
     exp.pretrain()
-    rows = {k: [] for k in ("Blindfold", "PACMAN (BC)", "PACMAN (BC+DAgger)", "PACMAN (BC+REINFORCE)",
-                            "PACMAN (BC+A2C)", "MIND (BC)", "MIND (BC+DAgger)", "MIND (BC+A2C)", "forward-only",
-                            "random", "oracle navigation (expert + QA)")}
-    # the ceiling: the shared pretraining's answerer behind the dataset's expert (no navigator trained)
-    rows["oracle navigation (expert + QA)"].append(exp.evaluate("pretrain", driver="expert"))
-    for seed in exp.budget.seeds:
-        blind = exp.train(f"blindfold-s{seed}", "blindfold", ("qa", "bc"), seed)
-        pac = exp.train(f"pacman-s{seed}", "pacman", ("bc", "dagger", "reinforce", "a2c"), seed)
-        mind = exp.train(f"mind-s{seed}", "mind", ("bc", "dagger", "a2c"), seed)
-        rows["Blindfold"].append(exp.evaluate(os.path.basename(blind), "bc", seed=seed))
-        rows["PACMAN (BC)"].append(exp.evaluate(os.path.basename(pac), "bc", seed=seed))
-        rows["PACMAN (BC+DAgger)"].append(exp.evaluate(os.path.basename(pac), "dagger", seed=seed))
-        rows["PACMAN (BC+REINFORCE)"].append(exp.evaluate(os.path.basename(pac), "reinforce", seed=seed))
-        rows["PACMAN (BC+A2C)"].append(exp.evaluate(os.path.basename(pac), "a2c", seed=seed))
-        rows["MIND (BC)"].append(exp.evaluate(os.path.basename(mind), "bc", seed=seed))
-        rows["MIND (BC+DAgger)"].append(exp.evaluate(os.path.basename(mind), "dagger", seed=seed))
-        rows["MIND (BC+A2C)"].append(exp.evaluate(os.path.basename(mind), "a2c", seed=seed))
-        rows["forward-only"].append(exp.evaluate(os.path.basename(mind), "bc", driver="forward", seed=seed))
-        rows["random"].append(exp.evaluate(os.path.basename(mind), "bc", driver="random", seed=seed))
-
-    g = lambda row, m, lv: over_seeds(rows[row], m, lv)  # noqa: E731
-    claims = []
-    for lv in LEVELS_CLAIMED:
-        for base in ("PACMAN (BC+REINFORCE)", "PACMAN (BC+A2C)"):
-            claims.append(compare(f"MIND (BC+A2C) has a better d_delta than {base} at {lv}",
-                                  "MIND (BC+A2C)", g("MIND (BC+A2C)", "d_delta", lv), base, g(base, "d_delta", lv)))
-    for lv in ("T-10", "T-30", "T-50"):
-        claims.append(compare(f"MIND (BC+A2C) answers better than PACMAN (BC+REINFORCE) at {lv}", "MIND (BC+A2C)",
-                              g("MIND (BC+A2C)", "accuracy", lv), "PACMAN (BC+REINFORCE)",
-                              g("PACMAN (BC+REINFORCE)", "accuracy", lv)))
-    claims.append(compare("MIND (BC) has a better d_delta than PACMAN (BC+REINFORCE) (all levels)", "MIND (BC)",
-                          g("MIND (BC)", "d_delta", "all"), "PACMAN (BC+REINFORCE)",
-                          g("PACMAN (BC+REINFORCE)", "d_delta", "all")))
-    claims.append(compare("RL fine-tuning boosts answering: MIND (BC+A2C) vs MIND (BC) (all levels)", "MIND (BC+A2C)",
-                          g("MIND (BC+A2C)", "accuracy", "all"), "MIND (BC)", g("MIND (BC)", "accuracy", "all")))
-    for scripted in ("forward-only", "random"):
-        claims.append(compare(f"MIND (BC+A2C) navigates better than the {scripted} baseline (d_T, all levels)",
-                              "MIND (BC+A2C)", g("MIND (BC+A2C)", "d_T", "all"), scripted, g(scripted, "d_T", "all"),
-                              higher_is_better=False))
-    results = {"rows": rows, "claims": claims, "budget": exp.budget.name, "wall_s": exp.wall()}
+    for seed in exp.budget.seeds:  # train every navigator first: evaluation then runs its programs back to back
+        exp.train(f"blindfold-s{seed}", "blindfold", ("qa", "bc"), seed)
+        exp.train(f"pacman-s{seed}", "pacman", ("bc", "dagger", "reinforce", "a2c"), seed)
+        exp.train(f"mind-s{seed}", "mind", ("bc", "dagger", "a2c"), seed)
+    records = {field: _evaluate_rows(exp, heading) for field, heading in PROTOCOLS.items()}
+    claims = _claims(records["rows"], records["rows_random_heading"])
+    metrics = tuple(m for m, _ in TABLES)
+    results = {"experiment": "table1", "budget": exp.budget.name, "wall_s": exp.wall(), **exp.about(),
+               **{field: {k: [r["aggregate"] for r in v] for k, v in recs.items()} for field, recs in records.items()},
+               "intervals": {field: summarise(recs, metrics) for field, recs in records.items()},
+               "claims": claims, "episodes": episode_file(records)}
     exp.write("results.json", results)
-    lines = ["## Navigation: d_delta (m, higher is better)", "", *table_markdown(rows, ("d_delta",)), "",
-             "## Navigation: d_T (m, lower is better)", "", *table_markdown(rows, ("d_T",)), "",
-             "## Navigation: stop rate (episodes the navigator ended itself)", "", *table_markdown(rows, ("stop",)), "",
-             "## QA accuracy", "", *table_markdown(rows, ("accuracy",)), "",
-             "## The paper's claims", "", *claims_markdown(claims), "",
-             "One pretraining run (seed 0) is shared by every navigator; the ± is the standard deviation "
-             "over the navigator seeds."]
-    write_report(exp, "Table 1 on mindjax houses", lines)
+    write_report(exp, "Table 1 on mindjax houses", report_lines(results))
     return results
+
+
+def report_lines(results: dict) -> list:
+    """The report's Markdown (what `experiments/report.py` writes into docs/results.md too)."""
+    lines = []
+    for field, heading in PROTOCOLS.items():
+        what = ("the paper's protocol: each spawn faces along the expert's way in" if heading == "expert" else
+                "the heading control: the same spawn positions, a uniform random heading")
+        lines += [f"### Spawn heading: {heading} ({what})", ""]
+        for metric, title in TABLES:
+            lines += [f"#### {title}", "", *table_markdown(results["intervals"][field], (metric,)), ""]
+    lines += ["### The paper's claims (and the heading control's)", "", *claims_markdown(results["claims"]), "",
+              "Each cell is the mean over the navigator seeds' valid episodes with its 95% interval; a claim's "
+              "verdict comes from the 95% interval of the paired difference (same questions and levels), "
+              "resampling questions and seeds (`mindjax.eval.intervals`): supported only when it excludes 0 in "
+              "the claim's direction. One pretraining run (seed 0) is shared by every navigator."]
+    return lines
 
 
 def main(argv=None):

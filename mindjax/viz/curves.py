@@ -99,27 +99,28 @@ def plot_learning_curves(path: str, records, metrics, stage: str | None = None, 
     return _save(fig, path)
 
 
-def plot_fewshot(path: str, results: dict[str, dict[int, list]], metric: str, ylabel: str | None = None) -> str:
+def plot_fewshot(path: str, results: dict[str, dict[int, dict]], metric: str, ylabel: str | None = None) -> str:
     """Plot a metric against the number of training questions, one line per method.
 
-    results: method -> {n_questions: per-seed values}; draws the mean with a ±std band (population
-    std over seeds; None / non-finite values dropped) on a log2 x axis ticked at the given counts
-    (e.g. 50, 100, 200, 400). Returns `path`.
+    results: method -> {n_questions: {"mean", "interval": [low, high]}} (an experiment's cells,
+    `mindjax.experiments.common.summarise`); draws the mean with its 95% interval as a band (cells
+    without a mean are left out) on a log2 x axis ticked at the given counts (e.g. 50, 100, 200,
+    400). Returns `path`.
     """
     fig, ax = plt.subplots(figsize=(5.0, 3.6), dpi=100)
     ticks: set[int] = set()
     for name, by_n in results.items():
         pts = []
-        for n, vals in sorted(by_n.items(), key=lambda kv: int(kv[0])):
-            v = np.asarray([x for x in map(_number, vals) if x is not None])
-            if v.size:
-                pts.append((int(n), v.mean(), v.std()))
+        for n, cell in sorted(by_n.items(), key=lambda kv: int(kv[0])):
+            mean, (lo, hi) = _number(cell.get("mean")), cell.get("interval", (None, None))
+            if mean is not None:
+                pts.append((int(n), mean, mean if lo is None else lo, mean if hi is None else hi))
         if not pts:
             continue
-        n, mean, std = map(np.asarray, zip(*pts))
+        n, mean, lo, hi = map(np.asarray, zip(*pts))
         ticks.update(n.tolist())
         (line,) = ax.plot(n, mean, "o-", lw=1.5, ms=4, label=name)
-        ax.fill_between(n, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+        ax.fill_between(n, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
     ax.set_xscale("log", base=2)
     ticks_sorted = sorted(ticks)
     ax.set_xticks(ticks_sorted)
