@@ -11,14 +11,37 @@ import os
 
 import pytest
 
+from mindjax.eval.intervals import VERDICTS, verdict
 from mindjax.experiments import ablation, fewshot, table1
-from test_experiments_verdicts import expected_verdict
+from mindjax.experiments.common import budget
 
 pytestmark = pytest.mark.xdist_group("smoke-runs")  # with tests/test_eval_cli.py
 
-# every verdict `mindjax.experiments.common.compare` can give
-VERDICTS = {"supported", "weakly supported (within one std)", "not supported", "not supported (within one std)",
-            "untested (no valid episodes)"}
+def _results_pages_round_trip(out, root, name):
+    """`experiments/report.py --add OUT` then `--check` on a copy of the README: current, until a
+    figure of the written page is changed by hand, or the committed result file is."""
+    import shutil
+
+    from mindjax.experiments import report
+
+    root.mkdir()
+    shutil.copy(os.path.join(report.root_of_checkout(), "README.md"), root / "README.md")
+    (root / "docs").mkdir()
+    assert report.main(["--root", str(root), "--add", out]) == 0
+    assert report.main(["--root", str(root), "--check"]) == 0
+    page = (root / "docs" / "results.md").read_text()
+    res = json.loads((root / "docs" / "results" / f"{name}.json").read_text())
+    claim = res["claims"][0]
+    assert claim["claim"] in page and f"**{claim['verdict']}**" in page
+    digits = [i for i, ch in enumerate(page) if ch.isdigit() and page[i - 1] == "."]
+    assert digits, "the page shows no figure"
+    i = digits[len(digits) // 2]
+    (root / "docs" / "results.md").write_text(page[:i] + str((int(page[i]) + 1) % 10) + page[i + 1:])
+    assert report.main(["--root", str(root), "--check"]) == 1
+    assert report.main(["--root", str(root)]) == 0 and report.main(["--root", str(root), "--check"]) == 0
+    res["claims"][0]["difference"] = (claim["difference"] or 0.0) + 0.5  # a result file changed: the page is stale
+    (root / "docs" / "results" / f"{name}.json").write_text(json.dumps(res))
+    assert report.main(["--root", str(root), "--check"]) == 1
 
 
 def _trained_state(out):
@@ -42,7 +65,6 @@ def _files(root):
 def _a2c_records(out, pattern):
     """The a2c stage's metrics (every update: the smoke budget logs each) of the runs named
     pattern.format(seed) over the budget's seeds."""
-    from mindjax.experiments.common import budget
     from mindjax.train.runs import RunDir
 
     recs = []
@@ -96,20 +118,31 @@ def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
     assert len(verdicts) == len(res["claims"])
     assert [line[4:line.index("**", 4)] for line in verdicts] == [c["verdict"] for c in res["claims"]]
     assert all(c["verdict"] in VERDICTS for c in res["claims"])
-    for c in res["claims"]:  # each verdict follows from its own numbers, in the claim's direction
-        if c["a"]["mean"] is not None and c["b"]["mean"] is not None:
-            higher = c["gap"] == pytest.approx(c["a"]["mean"] - c["b"]["mean"])
-            assert higher or c["gap"] == pytest.approx(c["b"]["mean"] - c["a"]["mean"]), c
-            assert c["verdict"] == expected_verdict(c["a"], c["b"], higher), c
+    for c in res["claims"]:  # each verdict follows from its own interval, in the claim's direction
+        assert c["verdict"] == verdict(c["interval"], c["higher_is_better"]), c
+        if c["difference"] is not None:
+            assert c["difference"] == pytest.approx(c["a"]["mean"] - c["b"]["mean"])
+            assert c["interval"][0] <= c["interval"][1]
+    fields = ("rows", "rows_random_heading") if module is table1 else ("rows",)
     if n_rows:
-        assert len(saved["rows"]) == n_rows
-        # two navigator seeds; the oracle row (one shared pretraining) once
-        assert all(len(aggs) == (1 if name.startswith("oracle") else 2) for name, aggs in saved["rows"].items())
+        for field in fields:
+            assert len(saved[field]) == n_rows
+            # two navigator seeds; the rows with nothing trained per seed (oracle, forward-only) once
+            assert all(len(aggs) == (1 if name in table1.ONE_EVALUATION else 2) for name, aggs in saved[field].items())
+            assert all(len(saved["episodes"][field][name]) == len(aggs) for name, aggs in saved[field].items())
+            for name, per in saved["intervals"][field].items():  # every row of every table: mean and interval
+                for lv, cells in per.items():
+                    for m, cell in cells.items():
+                        assert cell["mean"] is None or cell["interval"][0] <= cell["mean"] <= cell["interval"][1], \
+                            (field, name, lv, m)
+        n_eps = len(saved["episodes"]["index"]["question"])
+        assert n_eps == 3 * budget("smoke").eval_limit  # every evaluated question at every level
     else:
         assert saved["sizes"] == [8, 16]
     for p in pictures:
         assert os.path.getsize(os.path.join(out, p)) > 1000
     CHECK_RUNS[module](out)
+    _results_pages_round_trip(out, tmp_path / "checkout", module.__name__.rsplit(".", 1)[1])
     # started again, the finished experiment is read back, not retrained or overwritten
     trained = _trained_state(out)
     assert len(trained) >= 2
