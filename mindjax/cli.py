@@ -14,11 +14,15 @@
 
     mindjax train STAGE --data DIR --run RUN_DIR [--steps N] [--seed S] [--config FILE.json]
                   [--variant pacman|mind|blindfold] [--size paper|small] [--from RUN_DIR] [--quiet]
-        one training stage (perception, vae, imagery, qa, bc, a2c, reinforce) into a run folder;
+        one training stage (perception, vae, imagery, qa, bc, dagger, a2c, reinforce) into a run folder;
         the same command again resumes it from its last checkpoint.
 
-    mindjax eval --run RUN_DIR [--split test] [--stage a2c|reinforce|bc] [--driver agent|expert|random|forward]
-        EQA metrics at T-10/30/50 as JSON and a Markdown table, in RUN_DIR/eval/.
+    mindjax eval --run RUN_DIR [--split test] [--stage a2c|reinforce|dagger|bc] [--driver agent|expert|random|forward]
+                 [--spawn-heading expert|random] [--success-radius R]
+        EQA, success and SPL metrics at T-10/30/50 as JSON and a Markdown table, in RUN_DIR/eval/.
+
+    mindjax compare --a EVAL.json [...] --b EVAL.json [...] [--metric success] [--level all]
+        the paired difference of two evaluations (files: one per seed), its 95% interval and verdict.
 
     mindjax viz episode --run RUN_DIR --question ID [--split test] [--level T-10] [--compare RUN_DIR]
         mental images between the real frames and the real frames k actions later that they imagine,

@@ -80,7 +80,7 @@ class DataConfig:
 
 
 PRESETS = {
-    # tests and the quickstart: generated in about three minutes on two cores
+    # tests and the quickstart: the smallest preset, generated in minutes on two cores (docs/log.md)
     "tiny": DataConfig(preset="tiny", n_houses=30, max_per_type=5),
     "small": DataConfig(preset="small", n_houses=200, max_per_type=8),
     # EQA v1's size: ~770 houses, ~9,000 questions (about 7,129 / 853 / 905)

@@ -60,21 +60,17 @@ BUDGETS = {
                      # two updates read far fewer frames than the split's paths hold: render them instead
                      "bc.cache": False, "imagery.cache": False, "dagger.cache": False},
                     eval_max_actions=10, eval_limit=4, eval_batch=4, fewshot_sizes=(8, 16)),
-    # the default: table1 took 37 minutes on a 2-core CPU (2026-12-18, the dataset aside; 66 with
-    # 40-action RL episodes and 600 vae updates). The vae trains 5,000 updates (3 to 7 minutes): after 600 its
-    # reconstructions were the mean colours (0.46x the mean frame's error), after 5,000 they show the
-    # walls', floor's and objects' colours (0.22x; docs/images/vae_reconstructions_cpu.png).
-    # RL spawns at every evaluation level (T-10, T-30, T-50: the config's default), in episodes of 60
-    # actions: fine-tuned on T-10/T-30 spawns in 40 actions only, the navigators learned to stop
-    # early and lost d_T at T-50 against their bc start (Table 1, 3 seeds). a2c's value loss weighs
-    # 0.05, not 0.5: Adam makes the value head's own step blind to that weight, so what it sets is
-    # how hard the critic's regression pulls on the planner it shares with the policy; at 0.5 a2c
-    # fell behind bc at T-30 (3.26 / 3.38 against 3.19 / 3.21 m, PACMAN / MIND); at 0.05 it beats bc
-    # at T-30 (2.94 / 2.96) and PACMAN at T-50 (6.21 against 6.52; MIND 6.42 against 6.39), 3 seeds.
-    # DAgger rolls out from the T-10 spawns only: from every level its navigators tied the random
-    # walker at T-10 (d_T 1.25 / 1.20 against 1.19, PACMAN / MIND, 3 seeds); from T-10 they beat it in
-    # every seed (1.09 / 1.13), at 3.05 / 2.93 for T-30 and 5.92 / 6.09 for T-50 (from every level
-    # 2.98 / 2.95 and 5.80 / 5.93)
+    # the default: the small preset and models, 3 seeds, sized for a 2-core CPU (timings: docs/log.md).
+    # Why its settings (the measurements: docs/log.md):
+    # - vae 5,000 updates: with fewer its reconstructions stay the mean colours, with these they show
+    #   the walls', floor's and objects' colours;
+    # - RL spawns at every evaluation level (the config's default) in episodes of 60 actions: trained
+    #   on near spawns in short episodes the navigators learn to stop early and lose d_T at T-50;
+    # - a2c's value loss weighs 0.05, not 0.5: Adam makes the value head's own step blind to that
+    #   weight, so what it sets is how hard the critic's regression pulls on the planner it shares
+    #   with the policy, and at 0.5 a2c falls behind bc;
+    # - DAgger rolls out from the T-10 spawns only: from every level its navigators do no better than
+    #   the random walker at T-10.
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
                   {"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150,
                    "dagger": 200},

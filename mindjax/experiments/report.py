@@ -54,7 +54,8 @@ def _setting(res: dict) -> str:
     return (f"Budget `{res['budget']}`, dataset preset `{d.get('preset')}` (seed {d.get('seed')}, "
             f"{d.get('test_questions')} test questions), navigator seeds {res.get('seeds')}, {q} at T-10/30/50, at "
             f"most {res.get('eval_max_actions')} actions, success radius {res.get('success_radius')} m; "
-            f"the run took {res['wall_s'] / 60:.0f} minutes.")
+            f"the invocation that wrote it took {res['wall_s'] / 60:.0f} minutes (runs it found finished "
+            f"are reused, not retrained).")
 
 
 def results_page(results: dict) -> str:

@@ -80,7 +80,7 @@ class UpConv2x(nn.Module):
     "subpixel" (default): its sub-pixel form (Shi et al., 2016) — a 3x3 convolution to 4x the
     channels, then depth-to-space. Each output phase of a kernel-4 stride-2 transposed convolution
     reads a 2x2 input neighbourhood inside that 3x3 window, so this spans every such transposed
-    convolution; its backward pass is ~8x faster on XLA:CPU than `nn.ConvTranspose`'s.
+    convolution; its backward pass is much faster on XLA:CPU than `nn.ConvTranspose`'s (docs/log.md).
     "transpose": `nn.ConvTranspose(kernel, stride 2, SAME)`.
     """
 
@@ -120,8 +120,7 @@ class DownConv2x(nn.Module):
 
     On an input of at most `S2D_MAX_CHANNELS` channels (the RGB frame) with an even kernel it runs
     as `space_to_depth_conv`: XLA:CPU's convolution is slow on 3 input channels, and this form of
-    the first layer is ~1.7x faster at batch 16 and 64 (a 16-channel 4x4 layer on a 64x64 frame,
-    0.55 against 0.95 ms at batch 16); on deeper layers it is slower, so they stay
+    the first layer is faster (docs/log.md); on deeper layers it is slower, so they stay
     `lax.conv_general_dilated`."""
 
     features: int
@@ -143,8 +142,8 @@ S2D_MAX_CHANNELS = 4
 
 def conv_kernel_init(key, shape, dtype=jnp.float32):
     """Flax's default conv kernel init (lecun_normal, fan_in = prod(shape[:-1])) drawn as a 2-D
-    array and reshaped: the same distribution, but XLA:CPU compiles a rank-4 random draw ~6x
-    slower than a rank-2 one, which made `init` of the conv models take seconds per layer."""
+    array and reshaped: the same distribution, but XLA:CPU compiles a rank-2 random draw much
+    faster than a rank-4 one, so `init` of the conv models stays quick (docs/log.md)."""
     flat = (int(np.prod(shape[:-1])), int(shape[-1]))
     return nn.initializers.lecun_normal()(key, flat, dtype).reshape(shape)
 

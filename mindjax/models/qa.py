@@ -47,7 +47,7 @@ class QAConfig:
     image_dim: int = 2048  # PerceptionConfig.feature_dim: the flattened feature map
     image_positions: int = 16  # PerceptionConfig.feature_positions: cells of that map
     num_frames: int = 5
-    hidden: int = 256  # val accuracy on the small preset: 0.58 at 128, 0.62 at 256, 0.64 at 512 (2x the time)
+    hidden: int = 256  # val accuracy rises little past 256 for twice the time (docs/log.md)
     num_answers: int = 172  # the paper's answer count; set from the dataset's answer vocabulary
     dropout: float = 0.5  # rate, in training only (EmbodiedQA's VQA)
     attention: str = "spatial"  # "spatial": over every cell of every frame; "frame": over whole frames

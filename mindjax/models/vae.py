@@ -7,7 +7,7 @@ Encoder: 4 stride-2 convolutions (kernel 4, ReLU) from a (S, S, 3) frame to a
 frame in [0, 1] (sigmoid). The transposed convolutions are computed in their
 sub-pixel form by default (`upsample="subpixel"`, see `_common.UpConv2x`: a
 3x3 convolution + depth-to-space, which spans every kernel-4 stride-2
-transposed convolution and trains ~8x faster on CPU); `upsample="transpose"`
+transposed convolution and trains much faster on CPU, docs/log.md); `upsample="transpose"`
 uses `nn.ConvTranspose`. S is 64 by default; 224 (the paper's size) works, any
 multiple of 16 does.
 

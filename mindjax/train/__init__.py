@@ -1,14 +1,14 @@
-"""Training: the agent, the seven stages, and what they share.
+"""Training: the agent, the eight stages, and what they share.
 
     agent       AgentConfig / Agent: the models wired together (variants pacman, mind, blindfold)
     stage       Stage (what a stage declares), StageConfig, StageBatch, make_update:
                 prepare (no grad) -> loss (grad) -> clip + Adam, jitted by the caller
-    perception, vae, imagery, qa, bc, a2c, reinforce   one module per stage: its config class, its
-                Data / Extra, prepare, loss, and STAGE
+    perception, vae, imagery, qa, bc, a2c, reinforce, dagger   one module per stage: its config
+                class, its Data / Extra, prepare, loss, and STAGE
     registry    the stages in pipeline order (MODULES) and what is derived: STAGES, STAGE_CONFIGS,
                 PRODUCERS, NAV_STAGES, PRETRAIN_STAGES
     config      TrainConfig (one section per registered stage); load_config(variant, size, overrides)
-    episodes    run_episodes: the agent in a batch of houses, one lax.scan (a2c, reinforce, evaluation)
+    episodes    run_episodes: the agent in a batch of houses, one lax.scan (a2c, reinforce, dagger, episode pictures)
     loop        build_stage (state, frozen models, jitted update, batches) and train_stage (the generic
                 loop: NaN guard on every loss term, validation, checkpoints, summary); run_stage = both
     parallel    DataParallel (jax.sharding mesh over the batch axis), initialize_distributed

@@ -21,13 +21,9 @@ the stop, so every update's loss covers the final approach and the stop at every
 long spawns are both trained from a fresh state, as evaluation spawns them (T-10, T-30, T-50 with
 no history); with "level" d = level (EmbodiedQA's "last k actions"). d is capped by the path's
 length and so that the segment, final turns included, fits `window` (the static segment length,
-50 by default). With `count_from` "stop" d counts back from the stop instead (the runs before
-2026-12-23): then at the last level a fifth of the expert's segments and a quarter of the recovery
-demonstrations' (small preset) start fresh inside the final turns,
-where no evaluation spawn ever lies, and the cloned navigator learned to turn on the spot and stop
-from a fresh start: on the small preset's T-10 spawns it often turned four or five times and
-stopped where it stood (MIND bc, 3 seeds: d_T 1.20 / 3.33 / 6.43 at T-10 / 30 / 50 counting from
-the stop, 1.15 / 3.06 / 6.24 from the arrival). EmbodiedQA instead teacher-forces the whole
+50 by default). With `count_from` "stop" d counts back from the stop instead: then some segments
+start fresh inside the final turns on the spot, where no evaluation spawn ever lies, which teaches
+the navigator to turn on the spot and stop from a fresh start (docs/log.md). EmbodiedQA instead teacher-forces the whole
 history of the path before the segment, and warms its planner up along the expert path at
 evaluation; here evaluation spawns the agent fresh, and BC trains what evaluation asks.
 `stop_recall` logs how often the navigator itself would stop where the expert stops.

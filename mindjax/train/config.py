@@ -1,12 +1,12 @@
 """Typed, validated configs of the training stages, and `--config` overrides.
 
-    TrainConfig(agent=AgentConfig, perception=..., vae=..., imagery=..., qa=..., bc=..., a2c=..., reinforce=...)
-    cfg = load_config(dataset, variant="mind", size="paper", overrides={"vae.beta": 2.0, "bc.steps": 500})
+    TrainConfig(agent=AgentConfig, perception=..., vae=..., imagery=..., qa=..., bc=..., a2c=..., reinforce=..., dagger=...)
+    cfg = load_config(variant="mind", size="paper", overrides={"vae.beta": 2.0, "bc.steps": 500})
 
 TrainConfig has one section per stage of the registry (mindjax.train.registry), holding the
 config class that stage's module declares. Every stage has `steps`, `batch_size`, `lr`,
 `grad_clip`, `log_every` and `checkpoint_every` (mindjax.train.stage.StageConfig).
-A bad value fails at construction with a message naming the field (e.g. `BCConfig.master_accuracy`).
+A bad value fails at construction with a message naming the field (e.g. `BCStageConfig.master_accuracy`).
 `--config FILE` is a JSON object of dotted overrides ({"a2c.entropy_coef": 0.01, "agent.size": "small"})
 or of nested sections ({"a2c": {"entropy_coef": 0.01}}).
 """

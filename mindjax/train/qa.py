@@ -26,7 +26,7 @@ from mindjax.train.stage import (
 
 @dataclasses.dataclass(frozen=True)
 class QAStageConfig(StageConfig):
-    steps: int = 6000  # on frozen features computed once (mindjax.train.cache): about 2 minutes on 2 cores
+    steps: int = 6000  # cheap: the updates read frozen features computed once (mindjax.train.cache)
     batch_size: int = 32
     lr: float = 1e-3
     val_every: int = 100  # updates between accuracy checks on the val split (0: no validation)

@@ -1,8 +1,9 @@
-"""What the a2c and reinforce stages share: a batch of full episodes per update, rolled out with
-the current (sampling) policy, and the log-probabilities and entropies of the actions taken,
-recomputed with gradients by `Agent.replay`.
+"""What the stages that roll the navigator out share (a2c and reinforce; dagger takes the config
+and the rollout): a batch of full episodes per update, rolled out with the current (sampling)
+policy (`prepare`; for dagger labelled by the corrective walker), and, for a2c and reinforce, the
+log-probabilities and entropies of the actions taken, recomputed with gradients by `Agent.replay`.
 
-Both stages train the navigator and its question encoder; the perception CNN, the MIND module
+These stages train the navigator and its question encoder; the perception CNN, the MIND module
 (VAE + imagery model) and the answerer stay frozen, as in the paper. They start from the `bc`
 stage's parameters."""
 

@@ -157,7 +157,8 @@ class Stage:
     needs_box_classes: bool = False  # the batch carries each house's box classes (perception)
     rolls_out: bool = False  # runs episodes: the batch carries the targets' distance fields (Batch.target_distance)
     # a metric of `loss` (called with key=None: deterministic) to maximise on the val split; the
-    # loop then keeps the best parameters and stops early (StageConfig.val_every / patience).
+    # loop then keeps the best parameters and stops early (the stage config's own `val_every` and
+    # `patience` fields, e.g. QAStageConfig's).
     # Its Extra has a field `val`, a Validation record
     validate: Optional[str] = None
     # what prepare reads through frozen models at fixed expert poses, computed once per split before

@@ -19,11 +19,8 @@ class VAEStageConfig(StageConfig):
     batch_size: int = 32
     lr: float = 1e-4  # the paper's
     beta: float = 1.0  # weight of the KL term (beta-VAE)
-    # nats per latent dimension the KL term does not charge (VAE.loss; Kingma et al. 2016). Measured
-    # on the tiny preset's val frames after 1500 updates of 16 at lr 1e-3 (size small, 32-d codes):
-    # reconstruction MSE / mean-frame MSE 0.47 at 0 (the plain beta-VAE), 0.40 at 1, 0.37 at 2,
-    # 0.34 at 4; at 2 the imagery trained on its codes beats copying the present by more (test
-    # split: decoded MSE 0.78x the copy's, NLL 0.85 vs 1.20, against 0.88x and 0.94 vs 1.28 at 0)
+    # nats per latent dimension the KL term does not charge (VAE.loss; Kingma et al. 2016): against
+    # posterior collapse; 2 reconstructs held-out frames better than 0 and its codes are easier to imagine (docs/log.md)
     free_bits: float = 2.0
 
     def __post_init__(self):
