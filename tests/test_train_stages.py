@@ -372,7 +372,12 @@ def test_a2c_value_loss_decreases_on_a_fixed_batch(ds, mind_run, tmp_path):
     # not even the value loss falls reliably. What must fall is the critic's regression on fixed
     # episodes: one batch, the rollout's randomness fixed. The episodes then stay the same until
     # the updated policy samples another action somewhere (runs of 4 to 10 updates at lr 1e-3,
-    # depending on the host's floating point); while they do, every update lowers the value loss.
+    # depending on the host's floating point). While they do, the regression must make its way down:
+    # at least a third off the run's first value, and no update raises it by more than a twentieth
+    # of that value. Strict monotonicity is no property of Adam near a minimum it has reached (it
+    # steps on by about lr per parameter, so a converged loss wobbles by float noise, up on some
+    # hosts: 0.0274, 0.0169, 0.0132, 0.0133, 0.0141); a sign error in the critic's loss or gradient
+    # makes the loss climb from the first update.
     ms = _fixed_batch_updates(ds, mind_run, "a2c", th.run_config("mind"), 12, tmp_path / "a2c")
     v = np.array([m["value_loss"] for m in ms])
     assert np.isfinite(v).all() and v[0] > 0
@@ -385,7 +390,10 @@ def test_a2c_value_loss_decreases_on_a_fixed_batch(ds, mind_run, tmp_path):
             start = i
     a, b = max(runs, key=lambda r: r[1] - r[0])
     assert b - a >= 3, f"no 3 updates in a row rolled out the same episodes: {runs}"
-    assert (np.diff(v[a:b]) < 0).all(), (a, b, v.round(4).tolist())
+    run = v[a:b]
+    assert run.min() < (2 / 3) * run[0], (a, b, v.round(4).tolist())
+    assert (np.diff(run) < run[0] / 20).all(), (a, b, v.round(4).tolist())
+    assert run[1] < run[0], (a, b, v.round(4).tolist())  # the first step goes down
 
 
 def test_rl_stages_move_the_policy_with_finite_metrics(mind_run):
