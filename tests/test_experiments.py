@@ -33,6 +33,16 @@ def _results_pages_round_trip(out, root, name):
     res = json.loads((root / "docs" / "results" / f"{name}.json").read_text())
     claim = res["claims"][0]
     assert claim["claim"] in page and f"**{claim['verdict']}**" in page
+    # the committed per-episode values give the committed intervals back
+    from mindjax.eval.intervals import bootstrap_mean
+    from mindjax.experiments.common import episodes_of, records_from_file
+
+    episodes = report.load_episodes(str(root), name)
+    for field, rows in res["intervals"].items():
+        recs = records_from_file(episodes, field)
+        for row, per in rows.items():
+            for lv, cells in per.items():
+                assert bootstrap_mean(episodes_of(recs[row]), "success", lv) == cells["success"], (field, row, lv)
     digits = [i for i, ch in enumerate(page) if ch.isdigit() and page[i - 1] == "."]
     assert digits, "the page shows no figure"
     i = digits[len(digits) // 2]

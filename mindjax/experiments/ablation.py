@@ -8,7 +8,7 @@ import os
 
 from mindjax.experiments import common
 from mindjax.experiments.common import (
-    Experiment, budget, claims_markdown, compare, episode_file, summarise, table_markdown, write_report,
+    Experiment, budget, claims_markdown, compare, episode_file, in_order, summarise, table_markdown, write_report,
 )
 
 VARIANTS = {"MIND (BC+A2C)": (), "MIND (BC+A2C) -r_p": ("use_progressive",), "MIND (BC+A2C) -r_m": ("use_planned",),
@@ -16,6 +16,7 @@ VARIANTS = {"MIND (BC+A2C)": (), "MIND (BC+A2C) -r_p": ("use_progressive",), "MI
 
 
 METRICS = ("accuracy", "d_delta", "success", "d_T")
+ROWS = ("MIND (BC)", *VARIANTS)
 
 
 def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None) -> dict:
@@ -56,7 +57,7 @@ def report_lines(results: dict, picture: str = "ablation.png") -> list:
     lines = []
     for m, title in (("accuracy", "QA accuracy"), ("d_delta", "d_delta (m)"), ("success", "success"),
                      ("d_T", "d_T (m)")):
-        lines += [f"#### {title}", "", *table_markdown(summary, (m,)), ""]
+        lines += [f"#### {title}", "", *table_markdown(summary, (m,), order=ROWS), ""]
     return lines + ([f"![ablation]({picture})", ""] if picture else []) + [
         "### The paper's claims", "", *claims_markdown(results["claims"])]
 
@@ -69,7 +70,7 @@ def _plot(path, summary):
     import numpy as np
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), dpi=110)
-    names = list(summary)
+    names = in_order(summary, ROWS)
     for ax, m in zip(axes, ("accuracy", "d_delta")):
         for j, lv in enumerate(("T-10", "T-30", "T-50")):
             cells = [summary[n][lv][m] for n in names]

@@ -323,14 +323,21 @@ def claims_markdown(claims: Sequence[dict]) -> list[str]:
     return out
 
 
-def table_markdown(summary: dict, metrics: Sequence[str], levels: Sequence[str] = LEVELS) -> list[str]:
-    """summary (`summarise`'s) -> a Markdown table: one row per method, mean [95% interval] per
-    metric and level."""
+def in_order(names, order: Sequence[str]) -> list:
+    """`names` in the experiment's row order (a results file's keys come back sorted), any others after."""
+    return [n for n in order if n in names] + [n for n in names if n not in order]
+
+
+def table_markdown(summary: dict, metrics: Sequence[str], levels: Sequence[str] = LEVELS,
+                   order: Sequence[str] = ()) -> list[str]:
+    """summary (`summarise`'s) -> a Markdown table: one row per method (in `order` first), mean
+    [95% interval] per metric and level."""
     from mindjax.eval.intervals import fmt_interval
 
     head = "| method | " + " | ".join(f"{m} {lv}" for m in metrics for lv in levels) + " |"
     out = [head, "|---|" + "---|" * (len(metrics) * len(levels))]
-    for name, per in summary.items():
+    for name in in_order(summary, order):
+        per = summary[name]
         cells = [fmt_interval(per[lv][m]["mean"], per[lv][m]["interval"], 2) for m in metrics for lv in levels]
         out.append(f"| {name} | " + " | ".join(cells) + " |")
     return out

@@ -13,12 +13,13 @@ docs is typed by hand and a test (`--check`) fails when one drifts from the file
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import os
-import shutil
 import sys
 
 from mindjax.experiments import ablation, fewshot, table1
+from mindjax.experiments.common import in_order
 
 EXPERIMENTS = {"table1": table1, "ablation": ablation, "fewshot": fewshot}
 COMMANDS = {"table1": "python experiments/table1.py --budget cpu",
@@ -86,7 +87,7 @@ def readme_table(results: dict) -> str:
     head = ("| navigator | success T-10 | T-30 | T-50 | success, random heading T-10 | T-30 | T-50 | d_T (m, all) "
             "| QA accuracy (all) |")
     out = [head, "|---" * 9 + "|"]
-    for row in cells["rows"]:
+    for row in in_order(cells["rows"], table1.ROWS):
         e, r = cells["rows"][row], cells["rows_random_heading"][row]
         vals = [e[lv]["success"] for lv in ("T-10", "T-30", "T-50")] + \
                [r[lv]["success"] for lv in ("T-10", "T-30", "T-50")] + [e["all"]["d_T"], e["all"]["accuracy"]]
@@ -123,20 +124,36 @@ def stale(root: str) -> list:
 
 
 def add(root: str, run_dir: str) -> str:
-    """Copy RUN_DIR/results.json to docs/results/<experiment>.json (the committed copy)."""
+    """Commit RUN_DIR/results.json as docs/results/<experiment>.json, all but its per-episode values,
+    which go beside it, compact and gzipped, as <experiment>-episodes.json.gz (`load_episodes`)."""
     src = os.path.join(run_dir, "results.json")
     if not os.path.isfile(src):
         raise ValueError(f"--add {run_dir!r}: no results.json (has the experiment finished?)")
     with open(src) as f:
-        name = json.load(f).get("experiment")
+        res = json.load(f)
+    name = res.get("experiment")
     if name not in EXPERIMENTS:
         raise ValueError(f"--add {run_dir!r}: results.json names no known experiment ({name!r}; "
                          f"known: {', '.join(EXPERIMENTS)})")
-    dst = os.path.join(root, "docs", "results", f"{name}.json")
-    os.makedirs(os.path.dirname(dst), exist_ok=True)
-    shutil.copyfile(src, dst + ".tmp")
+    folder = os.path.join(root, "docs", "results")
+    os.makedirs(folder, exist_ok=True)
+    episodes = res.pop("episodes", None)
+    dst = os.path.join(folder, f"{name}.json")
+    if episodes is not None:
+        with gzip.open(os.path.join(folder, f"{name}-episodes.json.gz.tmp"), "wt") as f:
+            json.dump(episodes, f, separators=(",", ":"))
+        os.replace(os.path.join(folder, f"{name}-episodes.json.gz.tmp"), os.path.join(folder, f"{name}-episodes.json.gz"))
+    with open(dst + ".tmp", "w") as f:
+        json.dump(res, f, indent=1, sort_keys=True)
     os.replace(dst + ".tmp", dst)
     return dst
+
+
+def load_episodes(root: str, name: str) -> dict:
+    """The per-episode values of a committed experiment (`mindjax.experiments.common.episode_file`'s
+    layout: read rows back with `records_from_file`)."""
+    with gzip.open(os.path.join(root, "docs", "results", f"{name}-episodes.json.gz"), "rt") as f:
+        return json.load(f)
 
 
 def main(argv=None) -> int:

@@ -114,7 +114,7 @@ def report_lines(results: dict) -> list:
                 "the heading control: the same spawn positions, a uniform random heading")
         lines += [f"### Spawn heading: {heading} ({what})", ""]
         for metric, title in TABLES:
-            lines += [f"#### {title}", "", *table_markdown(results["intervals"][field], (metric,)), ""]
+            lines += [f"#### {title}", "", *table_markdown(results["intervals"][field], (metric,), order=ROWS), ""]
     lines += ["### The paper's claims (and the heading control's)", "", *claims_markdown(results["claims"]), "",
               "Each cell is the mean over the navigator seeds' valid episodes with its 95% interval; a claim's "
               "verdict comes from the 95% interval of the paired difference (same questions and levels), "
