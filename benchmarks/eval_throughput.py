@@ -3,8 +3,8 @@ episodes stream through B slots, each starting the next episode once its own has
 the lockstep loop it replaced (batches of B stepped until their longest episode has ended), side
 by side in one process.
 
-    python benchmarks/eval_throughput.py [--data DIR] [--run RUN] [--driver expert] [--batch 16] [--repeats 3]
-                                         [--json FILE]
+    python benchmarks/eval_throughput.py [--data DIR] [--run RUN] [--driver expert] [--batch 16] [--limit N]
+                                         [--repeats 3] [--json FILE]
 
 Without --run it evaluates the small MIND agent's fresh parameters behind a scripted driver (the
 expert by default: deterministic, so the two settings must give the same per-episode metrics, and
@@ -59,6 +59,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--split", default="test")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--batch", type=int, default=16, help="episodes in lockstep, and the stream's slots")
+    ap.add_argument("--limit", type=int, default=None, help="N of the split's questions, evenly spaced (default: all)")
     ap.add_argument("--json", default=None, help="also write the JSON here")
     args = ap.parse_args(argv)
     if args.repeats < 1:
@@ -79,7 +80,8 @@ def main(argv=None) -> dict:
     ds = load_dataset(data)
 
     def once(stream):
-        return evaluate(agent, params, ds, args.split, batch_size=args.batch, driver=driver, stream=stream)
+        return evaluate(agent, params, ds, args.split, batch_size=args.batch, driver=driver, stream=stream,
+                        limit=args.limit)
 
     results = {name: once(cfg) for name, cfg in SETTINGS.items()}  # compile and warm up
     times = {name: [] for name in SETTINGS}
