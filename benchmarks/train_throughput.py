@@ -397,6 +397,14 @@ def bench_bc(variant, size, batch, ds, args):
     }
 
 
+def _one_variant(stage_name, variants):
+    """The variant a cache benchmark of a stage without a navigator runs for: the first given, or
+    for imagery the first with a world model (None: no variant has one)."""
+    if stage_name != "imagery":
+        return variants[0]
+    return next((v for v in variants if "imagery" in VARIANT_MODELS[v]), None)
+
+
 def bench_cache(stage_name, variant, size, batch, ds, args):
     """The same update with the frozen-input cache and without, side by side: the repeats alternate
     (one of each, then again), so both see the same machine load. updates/s, frames/s, compile s,
@@ -711,7 +719,7 @@ def main(argv=None):
         out = result["cache"].setdefault(size, {})
         for stage_name in ("bc", "qa", "imagery"):
             for variant in args.variants:
-                if stage_name != "bc" and variant != args.variants[0]:
+                if stage_name != "bc" and variant != _one_variant(stage_name, args.variants):
                     continue  # qa and imagery read no navigator: one variant is enough
                 for b in cache_batches:
                     t0 = time.perf_counter()
@@ -755,8 +763,8 @@ def main(argv=None):
                 f.write(result["stages_markdown"] + "\n")
     if cache_batches:
         size, b = args.sizes[0], str(cache_batches[0])
-        result["cache_speedup"] = {st: result["cache"][size][st][args.variants[0]][b]["speedup"]
-                                   for st in ("bc", "qa", "imagery")}
+        result["cache_speedup"] = {st: result["cache"][size][st][_one_variant(st, args.variants)][b]["speedup"]
+                                   for st in ("bc", "qa", "imagery") if _one_variant(st, args.variants)}
     for b, e in env_only.items():
         result["env_only"][str(b)] = e.summary()
     goal = {}
