@@ -15,7 +15,6 @@ reaches once it sees the states its own errors lead to. The RL rows start from b
 
 from __future__ import annotations
 
-import os
 
 from mindjax.experiments import common
 from mindjax.experiments.common import (

@@ -127,15 +127,6 @@ def _safe_inv(x):
     return jnp.where(jnp.abs(x) < 1e-12, jnp.copysign(_BIG, x), 1.0 / x)
 
 
-def room_type_at(scene: SceneArrays, xy):
-    """Room type index (into ROOM_TYPES) of the room holding the point(s) xy (..., 2); -1 outside all."""
-    x, y = xy[..., 0:1], xy[..., 1:2]
-    r = scene.room_rect
-    inside = (x >= r[:, 0]) & (x < r[:, 2]) & (y >= r[:, 1]) & (y < r[:, 3]) & scene.room_mask
-    first = jnp.argmax(inside, axis=-1)
-    return jnp.where(jnp.any(inside, axis=-1), scene.room_type[first], -1)
-
-
 def _even(n):
     """n % 2 == 0 for integer-valued floats, without a floating-point remainder (a scalar libm call)."""
     return jnp.floor(n * 0.5) * 2.0 == n
