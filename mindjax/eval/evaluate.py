@@ -57,7 +57,7 @@ from mindjax.train.episodes import run_episodes, scripted_index, spawn_episodes
 from mindjax.train.rewards import RewardConfig
 
 EVAL_MAX_ACTIONS = 100  # EmbodiedQA's evaluation budget
-EVAL_BATCH = 64  # episodes stepped in lockstep: wide enough to amortise each step's dispatch on a CPU
+EVAL_BATCH = 64  # slots stepped together: wide enough to amortise each step's dispatch on a CPU
 SPAWN_HEADINGS = ("expert", "random")
 HEADING_TURNS = 40  # 360 / 9 degrees: the headings the agent's turns reach from one heading
 _HEADING_STREAM = 0x4EAD  # the random headings' key stream, apart from the random walker's
@@ -142,7 +142,6 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
     env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=max_actions))
     loader = Loader(dataset, split, batch_size, target_fields=True)
     idx_all = evaluated_questions(loader.indices, limit)
-    rooms = jnp.asarray(dataset[split].questions["room"][idx_all])
     which = scripted_index(driver)
     which = None if which is None else jnp.int32(which)
     per, lev, val, qidx = {k: [] for k in METRIC_NAMES}, [], [], []
@@ -162,13 +161,12 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
         lvs = jnp.full((size,), lv, jnp.int32)
         turns = random_heading_turns(seed, pad, lvs) if spawn_heading == "random" else None
         batch = loader.batch(pad, np.arange(size) < n)
+        room = jnp.asarray(dataset[split].questions["room"][pad])
         if stream:
-            eps = turn_spawns(spawn_episodes(batch, lvs, jnp.asarray(rooms[:n])), jnp.zeros(size, jnp.int32)
-                              if turns is None else turns)
+            eps = turn_spawns(spawn_episodes(batch, lvs, room), jnp.zeros(size, jnp.int32) if turns is None else turns)
             out = stream_episodes(agent, env, params, jax.random.fold_in(key, lv), eps, which, batch_size,
                                   success_radius)
         else:
-            room = jnp.asarray(dataset[split].questions["room"][pad])
             out = evaluate_batch(agent, env, params, jax.random.fold_in(key, i), batch, room, lvs, driver=driver,
                                  success_radius=success_radius, turns=turns)
         out = jax.device_get(out)
