@@ -377,7 +377,7 @@ def main(argv=None) -> int:
         parser.error("--workers must be positive")
     enable_compilation_cache()
     from mindjax.train.checkpoint import NonFiniteLossError
-    from mindjax.train.loop import StageOrderError
+    from mindjax.train.restore import StageOrderError
 
     try:
         return args.func(args)

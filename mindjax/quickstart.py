@@ -16,11 +16,10 @@ import os
 import time
 
 from mindjax.rundir import fresh_run_dir
+from mindjax.train.registry import PRETRAIN_STAGES, stage_steps
 
-# updates per stage and the stage settings of the quickstart
-BUDGET = {
-    "perception": 400, "vae": 150, "imagery": 100, "qa": 2000, "bc": 300, "a2c": 30, "reinforce": 30,
-}
+# updates per stage (of those it runs, `_plan`) and the stage settings of the quickstart
+BUDGET = stage_steps({"perception": 400, "vae": 150, "imagery": 100, "qa": 2000, "bc": 300, "a2c": 30, "reinforce": 30})
 # small models and, for so few updates, larger learning rates than the paper's (VAE 1e-4, imagery
 # 1e-5, which `mindjax train` keeps as defaults)
 OVERRIDES = {
@@ -36,7 +35,7 @@ ORACLE = "oracle navigation (expert + MIND's QA)"
 
 
 def _plan():
-    mind = [(s, BUDGET[s]) for s in ("perception", "vae", "imagery", "qa", "bc", "a2c")]
+    mind = [(s, BUDGET[s]) for s in PRETRAIN_STAGES + ("bc", "a2c")]
     pacman = [("bc", BUDGET["bc"]), ("reinforce", BUDGET["reinforce"])]
     return mind, pacman
 

@@ -128,8 +128,8 @@ def test_recovery_demonstrations(ds):
     """The train split's recovery demonstrations: rows after its questions, one per question at
     most, never selected, with their question's text, answer and target and an expert path of
     their own from a pose recovery_range m from the viewpoint to it (replayed, with the stop);
-    the other splits have none. StageData(recovery=0.5) adds exactly the rows of its questions."""
-    from mindjax.train.loop import StageData
+    the other splits have none. BatchSampler(recovery=0.5) adds exactly the rows of its questions."""
+    from mindjax.train.batches import BatchSampler
 
     sp, cfg = ds["train"], ds.config
     q = sp.questions
@@ -152,28 +152,28 @@ def test_recovery_demonstrations(ds):
     assert n.mean() < q["n_actions"][own].mean(), "they start near the target"
     for s in ("val", "test"):
         assert (ds[s].questions["recovers"] < 0).all()
-    plain = StageData(ds, 4, 0).loader.indices
-    both = StageData(ds, 4, 0, recovery=0.5).loader.indices
+    plain = BatchSampler(ds, 4, 0).loader.indices
+    both = BatchSampler(ds, 4, 0, recovery=0.5).loader.indices
     assert np.array_equal(np.sort(both), np.sort(np.r_[plain, rec[sp.selected[own]]]))
-    sub = StageData(ds, 4, 0, questions=20).loader.indices
-    sub_both = StageData(ds, 4, 0, questions=20, recovery=0.5).loader.indices
+    sub = BatchSampler(ds, 4, 0, questions=20).loader.indices
+    sub_both = BatchSampler(ds, 4, 0, questions=20, recovery=0.5).loader.indices
     assert np.array_equal(np.sort(sub_both), np.sort(np.r_[sub, np.flatnonzero(np.isin(q["recovers"], sub))]))
     assert len(sub_both) > len(sub)
 
 
 def test_recovery_share_of_an_epoch(ds):
-    """StageData(recovery=s): an epoch holds as many rows as the questions and their recovery
+    """BatchSampler(recovery=s): an epoch holds as many rows as the questions and their recovery
     demonstrations, a share s of them recovery demonstrations, each pool drawn per epoch as a run
     of permutations (no row twice before every row once); its batches hand out exactly those rows;
     0 reads the questions alone, in the order the loader draws."""
-    from mindjax.train.loop import StageData
+    from mindjax.train.batches import BatchSampler
 
     q = ds["train"].questions
-    plain = StageData(ds, 4, 0)
+    plain = BatchSampler(ds, 4, 0)
     assert np.array_equal(plain.epoch_rows(3), plain.loader.order(jax.random.fold_in(plain.key, 3)))
     nq = len(plain.questions)
     for share in (0.25, 0.75):
-        data = StageData(ds, 4, 0, recovery=share)
+        data = BatchSampler(ds, 4, 0, recovery=share)
         nr = len(data.recovery)
         size = nq + nr
         k = int(round(share * size))
@@ -192,10 +192,10 @@ def test_recovery_share_of_an_epoch(ds):
             handed = [data.rows_at(e * len(data) + i) for i in range(len(data))]
             assert np.array_equal(np.concatenate([i[v] for i, v in handed]), rows)
         assert picked[0] != picked[1] or share > 0.5, "each epoch draws its own subset"
-    half = StageData(ds, 4, 0, recovery=nr / size)
+    half = BatchSampler(ds, 4, 0, recovery=nr / size)
     assert np.array_equal(np.sort(half.epoch_rows(0)), half.loader.indices), "its natural share: every row once"
     with pytest.raises(ValueError, match="recovery"):
-        StageData(ds, 4, 0, recovery=1.0)
+        BatchSampler(ds, 4, 0, recovery=1.0)
 
 
 def _scene(sp):

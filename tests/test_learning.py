@@ -23,7 +23,9 @@ from mindjax.data import load_dataset
 from mindjax.models import imagery as imagery_lib
 from mindjax.train import bc, imagery
 from mindjax.train.agent import Agent
-from mindjax.train.loop import StageData, camera_for, load_stage_params
+from mindjax.train.batches import BatchSampler
+from mindjax.train.loop import camera_for
+from mindjax.train.restore import load_stage_params
 from mindjax.train.stage import StageContext, n_actions, render_poses
 
 
@@ -39,7 +41,7 @@ def learned(tiny, mind_run):
 
 
 def _batches(ds, split, n, size=16):
-    data = StageData(ds, size, 0, split=split)
+    data = BatchSampler(ds, size, 0, split=split)
     return [data.batch_at(i) for i in range(min(n, -(-len(data.loader.indices) // size)))]
 
 

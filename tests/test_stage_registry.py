@@ -75,7 +75,8 @@ def test_a_stage_declaration_is_checked():
 
 
 TOY = '''"""Stage `toy`: a worked example of a new stage (tests/test_stage_registry.py). It trains the
-navigator's question encoder to bring its code towards `target` (a made-up objective)."""
+navigator's question encoder to bring its code towards `target` (a made-up objective), and keeps
+its best parameters on val, checked every `val_every` updates: a field the loop reads, declared here."""
 
 from __future__ import annotations
 
@@ -86,7 +87,7 @@ import jax
 import jax.numpy as jnp
 
 from mindjax import checks
-from mindjax.train.stage import Stage, StageConfig, masked_mean
+from mindjax.train.stage import Stage, StageConfig, Validation, masked_mean
 
 
 @dataclasses.dataclass(frozen=True)
@@ -95,6 +96,7 @@ class ToyStageConfig(StageConfig):
     batch_size: int = 4
     lr: float = 1e-2
     target: float = 0.5
+    val_every: int = 2  # the loop reads it (StageConfig.val_every): no edit outside this file
 
     def __post_init__(self):
         super().__post_init__()
@@ -109,6 +111,7 @@ class Data(NamedTuple):
 
 class Extra(NamedTuple):
     seen: jax.Array  # questions trained on so far
+    val: Validation  # the early-stopping record (Stage.validate)
 
 
 def prepare(ctx, params, extra, batch, key):
@@ -119,16 +122,16 @@ def prepare(ctx, params, extra, batch, key):
 def loss(ctx, params, extra, data, key):
     code = ctx.agent.encode_question(params, data.tokens, data.token_mask)
     sq = masked_mean(jnp.mean((code - ctx.config.target) ** 2, -1), data.valid)
-    return sq, {"toy_mse": sq}, {"code_mean": jnp.mean(code), "seen": extra.seen}
+    return sq, {"toy_mse": sq}, {"code_mean": jnp.mean(code), "seen": extra.seen, "toy_score": -sq}
 
 
 def after_update(ctx, extra, metrics, step):
-    return Extra(seen=extra.seen + ctx.config.batch_size), {}
+    return extra._replace(seen=extra.seen + ctx.config.batch_size), {}
 
 
 STAGE = Stage(name="toy", config=ToyStageConfig, trains=("question",), needs=(), prepare=prepare, loss=loss,
-              Data=Data, Extra=Extra, init_extra=lambda ctx, params: Extra(seen=jnp.int32(0)),
-              after_update=after_update, key_metric="toy_mse", frames=lambda ctx: 0)
+              Data=Data, Extra=Extra, init_extra=lambda ctx, params: Extra(seen=jnp.int32(0), val=Validation.start(params)),
+              after_update=after_update, key_metric="toy_mse", frames=lambda ctx: 0, validate="toy_score")
 '''
 
 
@@ -184,5 +187,9 @@ def test_a_new_stage_is_its_own_file_plus_one_line(tiny, tmp_path):
     mse = [r["toy_mse"] for r in toy]
     assert mse[-1] < mse[0], mse  # it trains: the code moves towards its target
     assert [r["seen"] for r in toy] == [4 * i for i in range(6)]  # its Extra was carried and checkpointed
+    # its own validation cadence, read by the loop: val checked every 2 updates and at each
+    # command's last (3, then 6), the best kept
+    assert [r["step"] for r in toy if "val_toy_score" in r] == [2, 3, 4, 6]
+    assert summary["toy"]["val_best"] == pytest.approx(max(r["val_toy_score"] for r in toy if "val_toy_score" in r))
     resolved = json.load(open(run / "config-toy.json"))
     assert resolved["config"]["target"] == 0.25 and resolved["config"]["__type__"] == "ToyStageConfig"

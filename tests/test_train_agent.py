@@ -14,7 +14,7 @@ from mindjax.data import load_dataset
 from mindjax.train import bc
 from mindjax.train.agent import Agent, AgentConfig
 from mindjax.train.bc import BCStageConfig
-from mindjax.train.loop import StageData
+from mindjax.train.batches import BatchSampler
 from mindjax.train.stage import StageContext, render_poses
 from mindjax.sim import CameraConfig
 
@@ -186,7 +186,7 @@ def test_bc_inputs_are_what_the_agent_reads_behind_the_expert(tiny, mind_agent, 
     cfg = th.run_config("mind").agent
     agent = Agent(_planner_stepped(cfg) if stepping == "planner" else cfg)
     params = agent.init(jax.random.key(4))
-    batch = StageData(ds, 2, 0).batch_at(0)
+    batch = BatchSampler(ds, 2, 0).batch_at(0)
     L = int(ds.config.max_actions)
     cfg = dataclasses.replace(BCStageConfig(), window=L, spawn="level", cache=False)
     ctx = StageContext(agent, cfg, CameraConfig(width=64, height=64), path_length=L)
@@ -224,7 +224,7 @@ def test_planner_stepped_imagery_trains_on_the_next_planner_steps_code(tiny):
     ds = load_dataset(tiny)
     agent = Agent(_planner_stepped(th.run_config("mind").agent))
     params = agent.init(jax.random.key(14))
-    batch = StageData(ds, 4, 0).batch_at(0)
+    batch = BatchSampler(ds, 4, 0).batch_at(0)
     L = int(ds.config.max_actions)
     cam = CameraConfig(width=64, height=64)
     cfg = dataclasses.replace(th.run_config("mind").imagery, window=12, cache=False)

@@ -13,17 +13,22 @@ import train_helpers as th
 from mindjax.data import load_dataset
 from mindjax.train import cache as cache_lib
 from mindjax.train import loop
+from mindjax.train.agent import Agent
+from mindjax.train.batches import BatchSampler
+from mindjax.train.registry import STAGE_DEFS
+from mindjax.train.restore import frozen_params
+from mindjax.train.stage import StageContext
 
 
 @pytest.fixture(scope="module")
 def qa_parts(tiny, mind_run):
     cfg = th.run_config("mind")
-    stage = loop.STAGE_DEFS["qa"]
+    stage = STAGE_DEFS["qa"]
     camera = loop.camera_for(cfg.agent)
     ds = load_dataset(tiny)
-    ctx = loop.StageContext(loop.Agent(cfg.agent), cfg.stage("qa"), camera, path_length=int(ds.config.max_actions))
-    frozen = loop.frozen_params(stage, cfg, camera, mind_run, None)
-    data = loop.StageData(ds, 4, 0, split="val")
+    ctx = StageContext(Agent(cfg.agent), cfg.stage("qa"), camera, path_length=int(ds.config.max_actions))
+    frozen = frozen_params(stage, cfg, camera, mind_run, None)
+    data = BatchSampler(ds, 4, 0, split="val")
     return stage, ctx, frozen, data
 
 
@@ -118,12 +123,12 @@ def test_dagger_reads_the_cache_bc_built_in_the_process(tiny, mind_run):
     cfg = th.run_config("mind")
     camera = loop.camera_for(cfg.agent)
     ds = load_dataset(tiny)
-    data = loop.StageData(ds, 4, 0, split="val")
+    data = BatchSampler(ds, 4, 0, split="val")
     parts = {}
     for name in ("bc", "dagger"):
-        stage = loop.STAGE_DEFS[name]
-        ctx = loop.StageContext(loop.Agent(cfg.agent), cfg.stage(name), camera, path_length=int(ds.config.max_actions))
-        parts[name] = (stage, ctx, loop.frozen_params(stage, cfg, camera, mind_run, None))
+        stage = STAGE_DEFS[name]
+        ctx = StageContext(Agent(cfg.agent), cfg.stage(name), camera, path_length=int(ds.config.max_actions))
+        parts[name] = (stage, ctx, frozen_params(stage, cfg, camera, mind_run, None))
     assert "qa" in parts["dagger"][2] and "qa" not in parts["bc"][2]
     builds = []
     first = _build((*parts["bc"], data), None, builds)

@@ -96,7 +96,9 @@ def test_restore_into_shapes_only_is_the_same_state(tmp_path):
 def test_a_stage_template_of_shapes_matches_a_fresh_state():
     from mindjax.train.agent import Agent
     from mindjax.train.config import load_config
-    from mindjax.train.loop import STAGE_DEFS, abstract_state, camera_for, template_state
+    from mindjax.train.loop import camera_for
+    from mindjax.train.registry import STAGE_DEFS
+    from mindjax.train.restore import abstract_state, template_state
     from mindjax.train.stage import StageContext
 
     cfg = load_config("mind", overrides={"agent.size": "small"})

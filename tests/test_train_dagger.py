@@ -16,7 +16,8 @@ from mindjax.scenes.navigation import distance_field
 from mindjax.sim.expert import corrective_action
 from mindjax.train import bc, dagger
 from mindjax.train.agent import Agent
-from mindjax.train.loop import StageData, camera_for
+from mindjax.train.batches import BatchSampler
+from mindjax.train.loop import camera_for
 from mindjax.train.stage import StageBatch, StageContext
 
 
@@ -32,7 +33,7 @@ def prepared(ds):
     agent = Agent(cfg.agent)
     ctx = StageContext(agent, dataclasses.replace(cfg.dagger, cache=False), camera_for(cfg.agent), path_length=200)
     params = agent.init(jax.random.key(0))
-    batch = StageData(ds, 4, 0).batch_at(0).questions
+    batch = BatchSampler(ds, 4, 0).batch_at(0).questions
     data = jax.jit(lambda b, k: dagger.prepare(ctx, params, None, StageBatch(b), k))(batch, jax.random.key(1))
     return ctx, params, batch, jax.device_get(data)
 

@@ -13,8 +13,13 @@ import pytest
 import train_helpers as th
 from mindjax.data import load_dataset
 from mindjax.train import loop
+from mindjax.train.agent import Agent
+from mindjax.train.batches import BatchSampler
+from mindjax.train.registry import STAGE_DEFS
+from mindjax.train.stage import StageContext
 from mindjax.train.checkpoint import params_sha256
-from mindjax.train.loop import load_stage_params, run_stage
+from mindjax.train.loop import run_stage
+from mindjax.train.restore import frozen_params, load_stage_params, template_state
 
 
 def _qa_params(run, cfg):
@@ -25,7 +30,7 @@ def _qa_params(run, cfg):
 def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path, stage):
     from mindjax.train import cache as cache_lib
 
-    st = loop.STAGE_DEFS[stage]
+    st = STAGE_DEFS[stage]
     params, built = {}, []
     real_build = cache_lib.build_cache
 
@@ -52,9 +57,9 @@ def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path, sta
     for x, y in zip(a, b):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-4, atol=1e-5)
     # and they moved: four updates change the parameters
-    ctx = loop.StageContext(loop.Agent(cfg.agent), cfg.stage(stage), loop.camera_for(cfg.agent))
+    ctx = StageContext(Agent(cfg.agent), cfg.stage(stage), loop.camera_for(cfg.agent))
     start = (load_stage_params([mind_run], st.init_from, cfg, ctx.camera, st.trains) if st.init_from
-             else loop.template_state(st, ctx, jax.random.fold_in(jax.random.key(0), 1)).params)
+             else template_state(st, ctx, jax.random.fold_in(jax.random.key(0), loop.INIT_STREAM)).params)
     assert params_sha256(jax.device_get(params[True])) != params_sha256(jax.device_get(start))
 
 
@@ -89,16 +94,15 @@ def test_early_stopping_keeps_the_best_val_parameters(tiny, mind_run, tmp_path, 
 def test_fixture_answerer_looks_at_the_frames_on_val(tiny, mind_run):
     """The fixture run's answerer, on held-out val questions behind the expert's final frames, does
     better with each question's own frames than with frames shuffled across questions."""
-    from mindjax.train.loop import StageData, frozen_params
-    from mindjax.train.stage import StageBatch, StageContext
+    from mindjax.train.stage import StageBatch
 
     ds = load_dataset(tiny)
     cfg = th.run_config("mind")
-    st = loop.STAGE_DEFS["qa"]
-    ctx = StageContext(loop.Agent(cfg.agent), cfg.qa, loop.camera_for(cfg.agent))
+    st = STAGE_DEFS["qa"]
+    ctx = StageContext(Agent(cfg.agent), cfg.qa, loop.camera_for(cfg.agent))
     frozen = frozen_params(st, cfg, ctx.camera, mind_run, None)
     qa_params = _qa_params(mind_run, cfg)
-    data = StageData(ds, 64, 0, split="val")
+    data = BatchSampler(ds, 64, 0, split="val")
     batch = data.loader.batch(data.loader.indices)
     inputs = jax.jit(lambda f, b: st.prepare(ctx, f, None, StageBatch(b), jax.random.key(0)))(frozen, batch)
     answer = jax.jit(lambda p, f, m: ctx.agent.qa.answer(p, f, m, batch.tokens, batch.token_mask))

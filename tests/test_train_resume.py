@@ -15,7 +15,9 @@ import train_helpers as th
 from mindjax.train.agent import Agent
 from mindjax.train.checkpoint import CheckpointConfigError, Checkpoints, NonFiniteLossError
 from mindjax.train.config import load_config
-from mindjax.train.loop import STAGE_DEFS, camera_for, run_stage, stage_checkpoint_config, template_state
+from mindjax.train.loop import camera_for, run_stage
+from mindjax.train.registry import STAGE_DEFS
+from mindjax.train.restore import stage_checkpoint_config, template_state
 from mindjax.train.stage import StageContext
 
 # the CLI's --config file: a JSON object of dotted overrides

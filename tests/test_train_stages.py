@@ -24,12 +24,11 @@ from mindjax.train.bc import BCStageConfig, curriculum_update
 from mindjax.train.checkpoint import CheckpointConfigError
 from mindjax.train.dagger import DAggerStageConfig
 from mindjax.train.episodes import run_episodes, spawn_episodes
-from mindjax.train.loop import (
-    STAGE_DEFS, StageData, StageOrderError, build_stage, camera_for, load_stage_params, run_stage, template_state,
-    train_stage,
-)
+from mindjax.train.batches import BatchSampler
+from mindjax.train.loop import INIT_STREAM, build_stage, camera_for, run_stage, train_stage
 from mindjax.train.parallel import DataParallel
-from mindjax.train.registry import STAGES
+from mindjax.train.registry import STAGE_DEFS, STAGES
+from mindjax.train.restore import StageOrderError, load_stage_params, template_state
 from mindjax.train.rewards import RewardConfig
 from mindjax.train.stage import StageContext
 from mindjax.sim.env import EnvConfig, EQAEnv
@@ -124,7 +123,7 @@ def test_stage_learning_rate_schedule(schedule):
     with pytest.raises(ValueError, match="StageConfig.lr_schedule"):
         StageConfig(lr_schedule="linear")
     # the jitted update's key keeps the run's step budget when the schedule reads it
-    from mindjax.train.loop import update_context
+    from mindjax.train.programs import update_context
 
     ctx = StageContext(Agent(th.run_config("mind").agent), cfg, None)
     assert update_context(ctx).config.steps == (StageConfig.steps if schedule == "constant" else 10)
@@ -178,7 +177,7 @@ def test_bc_segments_start_fresh_and_end_with_the_stop(ds, spawn, count_from):
     the final turns only where they alone fill the window."""
     W = 12
     prep, _ = _bc_prepare(spawn, W, count_from)
-    batch = StageData(ds, 8, 0).batch_at(0)
+    batch = BatchSampler(ds, 8, 0).batch_at(0)
     b = jax.device_get(batch.questions)
     n = b.action_mask.sum(1)
     tails = [_final_turns(b.actions[i], n[i]) if count_from == "arrival" else 0 for i in range(len(n))]
@@ -212,7 +211,7 @@ def test_bc_losses_weigh_the_expert_s_inflections(ds):
     """The planner and controller cross-entropies are means weighted by inflection_weight where the
     expert's action changes (NumPy reference on the same replay), and the weight matters."""
     prep, ctx = _bc_prepare("level", 12)
-    batch = StageData(ds, 8, 0).batch_at(0)
+    batch = BatchSampler(ds, 8, 0).batch_at(0)
     agent = ctx.agent
     params = agent.init(jax.random.key(0), ("question", "navigator"))
     data = prep(batch, jax.random.key(0), jnp.int32(12))
@@ -261,7 +260,7 @@ def test_expert_rollout_rewards(ds):
     params = agent.init(jax.random.key(3))
     T = 40  # T-10 is 10 actions from the target's position, then the turns on the spot and the stop
     env = EQAEnv(EnvConfig(camera=camera_for(cfg.agent), max_actions=T))
-    batch = StageData(ds, 4, seed=0).batch_at(0).questions
+    batch = BatchSampler(ds, 4, seed=0).batch_at(0).questions
     eps = spawn_episodes(batch, jnp.zeros(4, jnp.int32))  # T-10
     # 0.25: the products are exact in float32; N_max lies inside the expert's episode lengths here,
     # so both sides of max(N_max - n, 0) are taken
@@ -325,7 +324,7 @@ def test_every_stage_moves_every_model_it_trains(mind_run):
     for s in STAGES:
         st = STAGE_DEFS[s]
         ctx = StageContext(Agent(cfg.agent), cfg.stage(s), camera_for(cfg.agent))
-        start = template_state(st, ctx, jax.random.fold_in(jax.random.key(0), 1)).params  # as run_stage, seed 0
+        start = template_state(st, ctx, jax.random.fold_in(jax.random.key(0), INIT_STREAM)).params  # as run_stage, seed 0
         if st.init_from:
             start = load_stage_params([mind_run], st.init_from, cfg, ctx.camera, st.trains)
         final = load_stage_params([mind_run], s, cfg, ctx.camera, st.trains)
@@ -473,7 +472,7 @@ def test_each_update_compiles_once(tiny, ds, mind_run, tmp_path, stage):
     """A few updates of each stage through build_stage and the generic loop (qa validating after
     every update, so the early-stopping record it writes into the state comes back into the next
     update): the jitted update was traced and compiled once, and never again in steady state."""
-    from mindjax.train import loop
+    from mindjax.train import programs
 
     extra = {"qa.val_every": 1} if stage == "qa" else {}
     cfg = th.run_config("mind", **extra)
@@ -494,20 +493,20 @@ def test_each_update_compiles_once(tiny, ds, mind_run, tmp_path, stage):
         n = part._cache_size() if part is not None else 1
         assert n == 1, f"{stage}: the update was compiled {n} times"
     # the update of every run of this stage and context in the process (a later seed, a resume)
-    assert loop.jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat)) is update
+    assert programs.jitted_update(STAGE_DEFS[stage], ctx, tuple(DataParallel().mesh.devices.flat)) is update
     # a run that differs only in the loop's fields (budget, cadence, questions) shares that update
     other = dataclasses.replace(ctx, config=dataclasses.replace(scfg, steps=7, log_every=3, checkpoint_every=2,
                                                                 split="val", questions=5))
-    assert loop.jitted_update(STAGE_DEFS[stage], other, tuple(DataParallel().mesh.devices.flat)) is update
+    assert programs.jitted_update(STAGE_DEFS[stage], other, tuple(DataParallel().mesh.devices.flat)) is update
     if stage in ("a2c", "reinforce"):
         # the reward ablation's variants: their own switches, as inputs of the same program (that
         # the switched-off terms are 0 through it: tests/test_experiments.py)
         ablated = dataclasses.replace(ctx, config=dataclasses.replace(scfg, rewards=scfg.rewards.without("r_p", "r_m")))
-        got = loop.jitted_update(STAGE_DEFS[stage], ablated, tuple(DataParallel().mesh.devices.flat))
+        got = programs.jitted_update(STAGE_DEFS[stage], ablated, tuple(DataParallel().mesh.devices.flat))
         assert got.program is update.program and got is not update
         assert not bool(got.inputs["rewards"]["use_progressive"]) and bool(update.inputs["rewards"]["use_progressive"])
         # a2c and reinforce roll out with one program (their RL fields agree), and learn with their own
         twin = "reinforce" if stage == "a2c" else "a2c"
         tctx = dataclasses.replace(ctx, config=cfg.stage(twin))
-        got = loop.jitted_update(STAGE_DEFS[twin], tctx, tuple(DataParallel().mesh.devices.flat))
+        got = programs.jitted_update(STAGE_DEFS[twin], tctx, tuple(DataParallel().mesh.devices.flat))
         assert got.prepare is update.prepare and got.program is not update.program

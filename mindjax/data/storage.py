@@ -16,7 +16,7 @@ rows after the questions', one per question (`DataConfig.recovery_demos`), each 
 question's text, answer and target and an expert path of its own from a random pose near the
 viewpoint (`recovery_range`), `recovers` = its question's row (-1 on a question's own row). They
 are never selected (`Split.selected`, `len(split)`: the questions); behaviour cloning adds them
-(`StageData(recovery=True)`). Older versions are refused with the reason and the command that
+(`mindjax.train.batches.BatchSampler(recovery=...)`). Older versions are refused with the reason and the command that
 regenerates them (RETIRED_VERSIONS). Frames are not stored; re-render them from
 poses with `mindjax.sim.camera.render`.
 Every file is written with plain `np.save` / sorted JSON, so a generation

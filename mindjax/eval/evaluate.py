@@ -238,7 +238,8 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
     from mindjax.train.agent import AgentConfig
     from mindjax.train.checkpoint import config_from_dict
     from mindjax.train.config import TrainConfig
-    from mindjax.train.loop import camera_for, load_stage_params
+    from mindjax.train.loop import camera_for
+    from mindjax.train.restore import load_stage_params
     from mindjax.train.registry import NAV_STAGES, PRODUCERS
 
     cfg_path = os.path.join(run, "config.json")

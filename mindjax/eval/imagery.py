@@ -117,7 +117,7 @@ def trained_ahead(run: str) -> Optional[int]:
     import os
 
     from mindjax.train.imagery import ImageryStageConfig
-    from mindjax.train.loop import run_roots
+    from mindjax.train.restore import run_roots
     from mindjax.train.runs import RunDir
 
     for root in run_roots([run]):

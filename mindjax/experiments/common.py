@@ -27,7 +27,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 
 from mindjax.eval.metrics import LEVELS
-from mindjax.train.registry import PRETRAIN_STAGES, STAGES
+from mindjax.train.registry import PRETRAIN_STAGES, STAGES, stage_steps
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,7 +47,7 @@ class Budget:
 BUDGETS = {
     # the test suite's: every code path once, in a minute or two
     "smoke": Budget("smoke", "tiny", "small", (0, 1),
-                    {s: 2 for s in STAGES},
+                    stage_steps({s: 2 for s in STAGES}),
                     # RL as the test suite's fixture run trains it (tests/train_helpers.py), so that the
                     # smoke tests' MIND a2c is the program that run compiled (JAX's persistent cache)
                     {"a2c.max_actions": 12, "reinforce.max_actions": 12, "a2c.lr": 1e-3, "reinforce.lr": 1e-3,
@@ -71,8 +71,8 @@ BUDGETS = {
     # - DAgger rolls out from the T-10 spawns only: from every level its navigators do no better than
     #   the random walker at T-10.
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
-                  {"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150, "reinforce": 150,
-                   "dagger": 200},
+                  stage_steps({"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150,
+                               "reinforce": 150, "dagger": 200}),
                   {"vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.master_accuracy": 0.8, "bc.level_patience": 3,
                    "a2c.max_actions": 60, "reinforce.max_actions": 60, "a2c.batch_size": 16,
                    "reinforce.batch_size": 16, "a2c.value_coef": 0.05,
@@ -80,8 +80,8 @@ BUDGETS = {
                   eval_max_actions=100, eval_limit=None, eval_batch=64, fewshot_sizes=(50, 100, 200, 400)),
     # the paper's scale: its preset, its model sizes, long schedules (accelerators)
     "full": Budget("full", "paper", "paper", (0, 1, 2),
-                   {"perception": 20000, "vae": 20000, "imagery": 20000, "qa": 10000, "bc": 20000, "a2c": 20000,
-                    "reinforce": 20000, "dagger": 5000},
+                   stage_steps({"perception": 20000, "vae": 20000, "imagery": 20000, "qa": 10000, "bc": 20000,
+                                "a2c": 20000, "reinforce": 20000, "dagger": 5000}),
                    {"bc.window": 100, "a2c.max_actions": 100, "reinforce.max_actions": 100, "bc.batch_size": 20,
                     "a2c.batch_size": 20, "dagger.max_actions": 100, "dagger.window": 100, "dagger.batch_size": 20},
                    eval_max_actions=100, eval_limit=None, eval_batch=32, fewshot_sizes=(50, 100, 200, 400)),

@@ -33,7 +33,8 @@ from mindjax.train.runs import RunDir
 from mindjax.train.agent import Agent, AgentConfig, VARIANTS
 from mindjax.train.config import STAGES, TrainConfig, load_config, read_config_file
 from mindjax.train.episodes import Episodes, Trajectory, run_episodes, spawn_episodes
-from mindjax.train.loop import BuiltStage, StageOrderError, build_stage, run_stage, train_stage
+from mindjax.train.loop import BuiltStage, build_stage, run_stage, train_stage
+from mindjax.train.restore import StageOrderError
 from mindjax.train.parallel import DataParallel, initialize_distributed
 
 __all__ = [

@@ -54,16 +54,31 @@ from mindjax import checks
 from mindjax.actions import STOP
 from mindjax.data.expert import arrival_index
 from mindjax.train.cache import path_poses
-from mindjax.train.stage import Stage, StageConfig, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
+from mindjax.train.stage import (
+    Stage, StageConfig, cross_entropy, frames_at, gather_steps, masked_mean, n_actions, previous_actions,
+)
 
 
 @dataclasses.dataclass(frozen=True)
-class BCStageConfig(StageConfig):
-    lr: float = 1e-3
+class SegmentConfig(StageConfig):
+    """The expert segments a stage imitates: bc's, and dagger's bc term."""
+
     window: int = 50  # actions per segment (static shape): the longest segment, final turns and stop included
     spawn: str = "uniform"  # a segment's fresh start: "uniform" in 1 .. level actions before `count_from`, or "level"
     count_from: str = "arrival"  # d counts back from the path's "arrival" at the target's position (as evaluation's spawns) or its "stop"
     inflection_weight: float = 3.2  # loss weight of steps where the expert's action changes (1: off); Wijmans et al.
+
+    def __post_init__(self):
+        super().__post_init__()
+        checks.positive_int(self, "window")
+        checks.one_of(self, "spawn", ("uniform", "level"))
+        checks.one_of(self, "count_from", ("arrival", "stop"))
+        checks.number(self, "inflection_weight")
+
+
+@dataclasses.dataclass(frozen=True)
+class BCStageConfig(SegmentConfig):
+    lr: float = 1e-3
     curriculum_start: int = 5  # actions from the target at the first level
     curriculum_step: int = 5  # back off this many more actions once a level is mastered
     master_accuracy: float = 0.9  # mastered: teacher-forced greedy action accuracy over a check window
@@ -73,13 +88,10 @@ class BCStageConfig(StageConfig):
 
     def __post_init__(self):
         super().__post_init__()
-        checks.positive_int(self, "window", "curriculum_start", "curriculum_step", "check_every")
+        checks.positive_int(self, "curriculum_start", "curriculum_step", "check_every")
         checks.non_negative_int(self, "level_patience")
         if not 0 < self.master_accuracy <= 1:
             checks.bad(self, "master_accuracy", "must lie in (0, 1]")
-        checks.one_of(self, "spawn", ("uniform", "level"))
-        checks.one_of(self, "count_from", ("arrival", "stop"))
-        checks.number(self, "inflection_weight")
         checks.number(self, "recovery_share", allow_zero=True)
         if not self.recovery_share < 1:
             checks.bad(self, "recovery_share", "must lie in [0, 1) (0.5: all of them, one per question)")
@@ -159,7 +171,7 @@ def prepare(ctx, params, extra, batch, key):
 def inflection_weights(actions, weight):
     """(T, B) loss weights: `weight` where the expert's action differs from the previous one (the
     first step included), 1 elsewhere."""
-    prev = jnp.concatenate([jnp.full_like(actions[:1], STOP), actions[:-1]], 0)
+    prev = previous_actions(actions)
     return jnp.where((actions != prev) | (jnp.arange(actions.shape[0]) == 0)[:, None], jnp.float32(weight), 1.0)
 
 
@@ -174,7 +186,7 @@ def loss(ctx, params, extra, data, key):
     planner_ce = masked_mean(cross_entropy(rep.planner_logits, a), planned * w)
     controller_ce = masked_mean(cross_entropy(rep.controller_logits, (~planned).astype(jnp.int32)), asked * w)
     # what the navigator itself would do at each step, given the expert's history
-    prev = jnp.concatenate([jnp.full_like(a[:1], STOP), a[:-1]], 0)
+    prev = previous_actions(a)
     keeps = asked & (jnp.argmax(rep.controller_logits, -1) == 1)
     greedy = jnp.where(keeps, prev, jnp.argmax(rep.planner_logits, -1))
     acc = masked_mean((greedy == a).astype(jnp.float32), mask)
@@ -183,10 +195,6 @@ def loss(ctx, params, extra, data, key):
                "planner_accuracy": masked_mean((jnp.argmax(rep.planner_logits, -1) == a).astype(jnp.float32), planned),
                "stop_recall": masked_mean((greedy == STOP).astype(jnp.float32), mask & (a == STOP))}
     return planner_ce + controller_ce, terms, metrics
-
-
-def cache_poses(ctx, n):
-    return path_poses(n, ctx.path_length + 1)
 
 
 def frozen_frames(ctx, params, rgb):
@@ -207,6 +215,6 @@ def after_update(ctx, extra, metrics, step):
 STAGE = Stage(name="bc", config=BCStageConfig, trains=("navigator", "question"), needs=("perception", "vae", "imagery"),
               prepare=prepare, loss=loss, Data=Data, Extra=Extra, key_metric="action_accuracy",
               frames=lambda ctx: ctx.config.batch_size * ctx.config.window, init_extra=init_extra,
-              after_update=after_update, cache_poses=cache_poses, frozen_frames=frozen_frames,
+              after_update=after_update, cache_poses=path_poses, frozen_frames=frozen_frames,
               cache_reads=("perception", "vae"),
               summary=("curriculum_level",))

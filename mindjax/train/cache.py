@@ -10,7 +10,7 @@ every pose through the VAE) declares two functions on its `Stage`:
     frozen_frames(ctx, params, rgb (..., S, S, 3)) -> pytree of (..., ...) per-frame outputs
 
 `build_cache` renders each needed pose once (in fixed chunks of poses, one compilation), runs
-`frozen_frames` on it and keeps the outputs compactly, one row per pose; `StageData` then hands a
+`frozen_frames` on it and keeps the outputs compactly, one row per pose; `BatchSampler` then hands a
 batch its questions' rows as `batch.cache` = {leaf: (B, K, ...)} (zeros where the index is -1),
 and `prepare` reads them instead of rendering and encoding again. The update is the same function
 of the same numbers either way (a test checks that the trained parameters agree to float
@@ -95,7 +95,7 @@ def disk_key(stage, ctx, data, frozen_sha: str) -> dict:
 
 
 def _questions_sha(data) -> str:
-    """sha256 of the question indices `data` (a StageData) trains on."""
+    """sha256 of the question indices `data` (a BatchSampler) trains on."""
     return hashlib.sha256(np.ascontiguousarray(np.asarray(data.loader.indices, np.int64)).tobytes()).hexdigest()
 
 
@@ -152,7 +152,7 @@ def _set_aside(path: str) -> str:
 
 
 def build_cache(stage, ctx, frozen: dict, data, progress: bool = False, directory: str | None = None) -> FrozenCache:
-    """The FrozenCache of `stage` over `data`'s split (a StageData): every pose its selected
+    """The FrozenCache of `stage` over `data`'s split (a BatchSampler): every pose its selected
     questions need, rendered once and passed through `stage.frozen_frames` with `frozen`. With
     `directory`, read from (after checking) and written to a file there (see the module docstring)."""
     reads = tuple(frozen) if stage.cache_reads is None else tuple(m for m in stage.cache_reads if m in frozen)
@@ -231,7 +231,8 @@ def last_poses(n: np.ndarray, k: int) -> np.ndarray:
     return np.where(idx >= 0, idx, -1)
 
 
-def path_poses(n: np.ndarray, length: int) -> np.ndarray:
-    """(Q, length) every pose index 0 .. n of paths of n actions (-1 after the path's end)."""
-    t = np.arange(length)[None]
+def path_poses(ctx, n: np.ndarray) -> np.ndarray:
+    """(Q, L + 1) every pose index 0 .. n of paths of n actions, L = the dataset's longest path
+    (ctx.path_length; -1 after the path's end): the `cache_poses` of stages that read a whole path."""
+    t = np.arange(ctx.path_length + 1)[None]
     return np.where(t <= np.asarray(n)[:, None], t, -1)

@@ -242,7 +242,7 @@ class Checkpoints:
 
     def restore(self, template: Any, step: int, only: Optional[Sequence[str]] = None) -> Any:
         """The state saved at `step`, with the structure, dtypes and shardings of `template` (arrays,
-        or jax.ShapeDtypeStructs: `mindjax.train.loop.abstract_state`); the config is checked
+        or jax.ShapeDtypeStructs: `mindjax.train.restore.abstract_state`); the config is checked
         first, `only` as in `check_config`."""
         self.check_config(step, only)
         restored = self.manager.restore(step, args=ocp.args.Composite(

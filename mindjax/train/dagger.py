@@ -18,7 +18,7 @@ DAgger trains on the union of the expert's demonstrations and the learner's rela
 here each update adds bc's own loss on a batch of expert segments (`mindjax.train.bc`, at its
 last curriculum level: every spawn 1 .. `window` actions before the arrival), weighted `bc_weight`.
 Without it the rollouts' labels, which rarely say stop (a learner seldom reaches the target),
-unlearn the stop: measured, the greedy navigator then never stopped. The relabelled states are the
+unlearn the stop: the greedy navigator then never stops (docs/log.md). The relabelled states are the
 current policy's rollouts only, not aggregated over iterations (the navigator starts from bc's
 parameters and moves slowly)."""
 
@@ -35,27 +35,19 @@ from mindjax.actions import STOP
 from mindjax.train import bc, rl
 from mindjax.train.episodes import Trajectory, episode_summary
 from mindjax.train.rewards import RewardConfig
-from mindjax.train.stage import Stage, cross_entropy, masked_mean
+from mindjax.train.stage import Stage, cross_entropy, masked_mean, previous_actions
 
 
 @dataclasses.dataclass(frozen=True)
-class DAggerStageConfig(rl.RLStageConfig):
-    lr: float = 3e-4  # the rate measured on the small preset (cpu budget: 200 updates from bc's 800)
+class DAggerStageConfig(rl.RLStageConfig, bc.SegmentConfig):
+    lr: float = 3e-4  # the small preset's best rate for 200 updates from bc's 800 (docs/log.md)
     # nothing to pay: the rollout's rewards are not read (r_m's mental images are not computed)
     rewards: RewardConfig = RewardConfig(use_final=False, use_progressive=False, use_planned=False)
-    bc_weight: float = 1.0  # weight of bc's loss on the expert's segments (0: rollouts only)
-    # bc's segments (as `mindjax.train.bc.BCStageConfig`)
-    window: int = 50
-    spawn: str = "uniform"
-    count_from: str = "arrival"
-    inflection_weight: float = 3.2
+    bc_weight: float = 1.0  # weight of bc's loss on the expert's segments (bc.SegmentConfig's; 0: rollouts only)
 
     def __post_init__(self):
         super().__post_init__()
-        checks.number(self, "bc_weight", "inflection_weight", allow_zero=True)
-        checks.positive_int(self, "window")
-        checks.one_of(self, "spawn", ("uniform", "level"))
-        checks.one_of(self, "count_from", ("arrival", "stop"))
+        checks.number(self, "bc_weight", allow_zero=True)
 
 
 class Data(NamedTuple):
@@ -81,7 +73,7 @@ def loss(ctx, params, extra, data, key):
     q = agent.encode_question(params, data.tokens, data.token_mask)
     rep = agent.replay(params["navigator"], q, traj.features, traj.minds, traj.actions, traj.planned)
     mask = traj.active & data.valid[None]
-    carried = jnp.concatenate([jnp.full_like(traj.actions[:1], STOP), traj.actions[:-1]], 0)
+    carried = previous_actions(traj.actions)
     asked = ~rep.forced & mask
     to_planner = (rep.planned | (asked & (y != carried))) & mask
     planner_ce = masked_mean(cross_entropy(rep.planner_logits, y), to_planner)
@@ -100,4 +92,4 @@ STAGE = Stage(name="dagger", config=DAggerStageConfig, trains=("navigator", "que
               needs=("perception", "vae", "imagery", "qa"), prepare=prepare, loss=loss, Data=Data,
               key_metric="label_agreement", init_from="bc",
               frames=lambda ctx: ctx.config.batch_size * (ctx.config.max_actions + ctx.config.window),
-              cache_poses=bc.cache_poses, frozen_frames=bc.frozen_frames, cache_reads=bc.STAGE.cache_reads, rolls_out=True)
+              cache_poses=bc.STAGE.cache_poses, frozen_frames=bc.frozen_frames, cache_reads=bc.STAGE.cache_reads, rolls_out=True)

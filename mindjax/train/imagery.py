@@ -85,10 +85,6 @@ def prepare(ctx, params, extra, batch, key):
     return Data(ms=codes[:W], actions=actions[:W], targets=targets, mask=mask, steps=steps[:W])
 
 
-def cache_poses(ctx, n):
-    return path_poses(n, ctx.path_length + 1)
-
-
 def frozen_frames(ctx, params, rgb):
     return {"codes": ctx.agent.code(params, rgb)}
 
@@ -99,7 +95,7 @@ def loss(ctx, params, extra, data, key):
     return nll, {"nll": nll}, {}
 
 
-STAGE = Stage(name="imagery", config=ImageryStageConfig, trains=("imagery",), needs=("vae",), prepare=prepare,
+STAGE = Stage(name="imagery", config=ImageryStageConfig, trains=("imagery",), needs=("vae",), agrees_with=("vae",), prepare=prepare,
               loss=loss, Data=Data, key_metric="nll",
               frames=lambda ctx: ctx.config.batch_size * (ctx.config.window + horizon(ctx)),
-              cache_poses=cache_poses, frozen_frames=frozen_frames)
+              cache_poses=path_poses, frozen_frames=frozen_frames)

@@ -7,10 +7,9 @@ import dataclasses
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 
 from mindjax.models import semantic_labels
-from mindjax.train.stage import Stage, StageConfig, n_actions, render_poses
+from mindjax.train.stage import Stage, StageConfig, frame_on_path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,10 +26,7 @@ class Data(NamedTuple):
 
 
 def prepare(ctx, params, extra, batch, key):
-    q = batch.questions
-    t = jax.random.randint(key, n_actions(q).shape, 0, n_actions(q) + 1)  # a pose index in 0..n
-    pose = jnp.take_along_axis(q.poses, t[:, None, None], axis=1)  # (B, 1, 3)
-    frame = render_poses(q.scene, pose, ctx.camera)
+    frame = frame_on_path(ctx, batch.questions, key)
     labels = jax.vmap(semantic_labels)(frame.segmentation, batch.box_class)
     return Data(rgb=frame.rgb[:, 0], depth=frame.depth[:, 0], labels=labels[:, 0])
 

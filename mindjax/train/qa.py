@@ -12,7 +12,7 @@ early stopping on val): the stage's result is its best checkpoint on val, not it
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -31,6 +31,8 @@ class QAStageConfig(StageConfig):
     lr: float = 1e-3
     val_every: int = 100  # updates between accuracy checks on the val split (0: no validation)
     patience: int = 15  # stop after this many checks without a better val accuracy (0: never stop early)
+    # when to stop is the loop's business: runs that differ only in patience share one update
+    LOOP_FIELDS: ClassVar[tuple[str, ...]] = StageConfig.LOOP_FIELDS + ("patience",)
 
     def __post_init__(self):
         super().__post_init__()

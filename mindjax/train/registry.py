@@ -48,6 +48,16 @@ def producers(model: str) -> tuple[str, ...]:
     return tuple(name for _, _, name in sorted(trainers))
 
 
+def stage_steps(steps: dict) -> dict:
+    """{stage: updates} for every stage in pipeline order: `steps`' where it names the stage, the
+    stage config's own default elsewhere (a stage added to the registry runs in every budget).
+    An unknown stage name is refused."""
+    unknown = sorted(set(steps) - set(STAGES))
+    if unknown:
+        raise ValueError(f"step budget: unknown stages {unknown}; stages: {list(STAGES)}")
+    return {s: int(steps[s]) if s in steps else STAGE_CONFIGS[s]().steps for s in STAGES}
+
+
 # which stage's final parameters stand for a model, latest first
 PRODUCERS: dict[str, tuple[str, ...]] = {m: producers(m) for m in MODEL_NAMES}
 # the stages that train the navigator: what `mindjax eval --stage` picks from (the first finished)
@@ -58,4 +68,4 @@ PRETRAIN_STAGES: tuple[str, ...] = tuple(n for n, s in STAGE_DEFS.items() if "na
 FINETUNE_STAGES: tuple[str, ...] = tuple(n for n, s in STAGE_DEFS.items() if s.init_from is not None)
 
 __all__ = ["MODULES", "STAGE_DEFS", "STAGES", "STAGE_CONFIGS", "PRODUCERS", "NAV_STAGES", "PRETRAIN_STAGES",
-           "FINETUNE_STAGES", "producers"]
+           "FINETUNE_STAGES", "producers", "stage_steps"]

@@ -17,6 +17,7 @@ Non-finite metric values are written as null (strict JSON), never as NaN.
 from __future__ import annotations
 
 import json
+import hashlib
 import math
 import os
 import tempfile
@@ -26,6 +27,7 @@ from typing import Any, Mapping, Optional
 import jax
 import numpy as np
 
+from mindjax.data.storage import MANIFEST
 from mindjax.rundir import fresh_run_dir
 from mindjax.train.checkpoint import (
     CheckpointConfigError, Checkpoints, describe_differences, _normalised, config_differences, params_sha256,
@@ -35,6 +37,13 @@ CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 SUMMARY = "summary.json"
 CHECKPOINTS = "checkpoints"
+
+
+def dataset_fingerprint(ds) -> str:
+    """The sha256 of a dataset's manifest (mindjax.data.storage.Dataset): what a run folder and a
+    cache of frozen inputs record of the dataset they were made from."""
+    with open(os.path.join(ds.path, MANIFEST), "rb") as f:
+        return hashlib.sha256(f.read()).hexdigest()
 
 
 def _json_value(v: Any) -> Any:

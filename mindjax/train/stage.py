@@ -17,7 +17,7 @@ plus `init_extra(ctx, params) -> Extra` and `after_update(ctx, extra, metrics, s
 more metrics)`. `batch` is a StageBatch: the loader's Batch of questions (houses, expert paths),
 the cached rows of the stage's frozen inputs when it has them, the houses' box classes when it
 asks for them. None of the functions may read the loop's fields of the config (steps, cadences,
-split, questions: mindjax.train.loop.LOOP_FIELDS): runs differing only there share one update.
+split, questions: `StageConfig.LOOP_FIELDS`): runs differing only there share one update.
 `loss` is called with key=None for validation (no dropout). The registry
 (mindjax.train.registry) collects the stages; everything else (the stage list, TrainConfig, the
 CLI's choices, which stage produces which model) is derived from these declarations.
@@ -34,13 +34,14 @@ for bit.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, NamedTuple, Optional
+from typing import Any, Callable, ClassVar, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
 import optax
 
 from mindjax import checks
+from mindjax.actions import STOP
 from mindjax.data.loader import Batch
 from mindjax.sim.camera import CameraConfig, render
 from mindjax.train.agent import VARIANT_MODELS, Agent
@@ -49,7 +50,22 @@ from mindjax.train.checkpoint import TrainState
 
 @dataclasses.dataclass(frozen=True)
 class StageConfig:
-    """The fields every stage's config has (each stage's config class adds its own)."""
+    """The fields every stage's config has (each stage's config class adds its own), and what the
+    training loop reads of a config: which fields are its own (`LOOP_FIELDS`), which a checkpoint
+    may be resumed under a change of (`RESUMABLE_FIELDS`), which shape the optimizer's state
+    (`OPTIMIZER_FIELDS`), the validation cadence and patience, the recovery demonstrations' share
+    of an epoch. A stage config that adds a field the loop reads declares it here, by overriding
+    these, not in the loop."""
+
+    # the fields only the loop reads (how long, how often, which questions): no stage function may
+    # read them, so that runs differing only there (budgets, few-shot sizes and splits) share one
+    # compiled update. Not `cache`: it changes what the update is handed (cached rows in the batch)
+    LOOP_FIELDS: ClassVar[tuple[str, ...]] = ("steps", "log_every", "checkpoint_every", "split", "questions")
+    # the fields that do not change what a checkpoint holds: it resumes under a change of them
+    # (`steps` only while no decaying learning rate reads it, `schedule_reads_steps`)
+    RESUMABLE_FIELDS: ClassVar[tuple[str, ...]] = ("steps", "log_every", "checkpoint_every", "cache")
+    # the fields that shape make_optimizer's state (a checkpoint's structure)
+    OPTIMIZER_FIELDS: ClassVar[tuple[str, ...]] = ("lr_schedule",)
 
     steps: int = 200
     batch_size: int = 16
@@ -75,6 +91,21 @@ class StageConfig:
         """The learning rate decays over `steps`: the budget is part of the optimizer (of the
         update's program and of what a checkpoint may be resumed under), not only the loop's."""
         return self.lr_schedule != "constant"
+
+    @property
+    def val_every(self) -> int:
+        """Updates between checks of the stage's `validate` metric on the val split (0: none)."""
+        return 0
+
+    @property
+    def patience(self) -> int:
+        """Stop after this many validation checks in a row without a better score (0: never)."""
+        return 0
+
+    @property
+    def recovery_share(self) -> float:
+        """The share of every epoch's rows that are recovery demonstrations (0: none)."""
+        return 0.0
 
     # The values a jitted update takes as its inputs rather than as constants of its program, so
     # that configs differing only there share one compiled program (`make_update`'s `inputs`):
@@ -168,6 +199,9 @@ class Stage:
     frozen_frames: Optional[Callable] = None
     cache_reads: Optional[tuple[str, ...]] = None  # the frozen models frozen_frames reads (None: all it is handed)
     summary: tuple[str, ...] = ()  # final metrics also written at the top of the stage's summary entry
+    # the agent's sub-configs besides those of `trains` that its parameters were trained against,
+    # checked when they are loaded (the imagery model predicts the codes of the VAE it had frozen)
+    agrees_with: tuple[str, ...] = ()
     # (config) -> config: the fields `prepare` reads. Given, the loop (on one device; on a mesh the
     # update stays whole, mindjax.train.loop) compiles `prepare` as a program of its own, shared by
     # every stage and config for which this gives the same (the RL stages' rollout: a2c and
@@ -190,10 +224,6 @@ class Stage:
     def needed(self, variant: str) -> tuple[str, ...]:
         """Frozen models this stage reads for an agent variant (pacman and blindfold have no MIND)."""
         return tuple(n for n in self.needs if n in VARIANT_MODELS[variant])
-
-
-# the StageConfig fields that shape make_optimizer's state (a checkpoint's structure)
-OPTIMIZER_FIELDS = ("lr_schedule",)
 
 
 def make_optimizer(cfg: StageConfig) -> optax.GradientTransformation:
@@ -272,6 +302,15 @@ def render_poses(scene, poses, camera: CameraConfig):
     return jax.vmap(lambda s, p: jax.vmap(lambda q: render(s, q, camera))(p))(scene, poses)
 
 
+def frame_on_path(ctx, questions: Batch, key):
+    """One frame per question (a Frame with fields (B, 1, ...)) at a pose drawn uniformly from its
+    expert path, start and end included: the frames the pretraining stages learn to see."""
+    n = n_actions(questions)
+    t = jax.random.randint(key, n.shape, 0, n + 1)  # a pose index in 0..n
+    pose = jnp.take_along_axis(questions.poses, t[:, None, None], axis=1)  # (B, 1, 3)
+    return render_poses(questions.scene, pose, ctx.camera)
+
+
 def frames_at(ctx, stage: "Stage", params, batch: StageBatch, start, length: int):
     """The stage's frozen per-frame outputs at the expert poses start .. start + length - 1 of each
     question (B, length, ...): read from the batch's cached rows of the whole path when it has them
@@ -286,6 +325,12 @@ def gather_steps(x, start, length: int):
     """x (B, L, ...) -> (B, length, ...): x[b, start[b] + i], indices clipped to the last entry."""
     idx = jnp.clip(start[:, None] + jnp.arange(length)[None], 0, x.shape[1] - 1)
     return jnp.take_along_axis(x, idx.reshape(idx.shape + (1,) * (x.ndim - 2)), axis=1)
+
+
+def previous_actions(actions):
+    """(T, B) time-major actions -> the action before each (STOP before the first: a fresh
+    navigator starts as after a stop)."""
+    return jnp.concatenate([jnp.full_like(actions[:1], STOP), actions[:-1]], 0)
 
 
 def n_actions(batch: Batch):

@@ -8,10 +8,9 @@ import dataclasses
 from typing import NamedTuple
 
 import jax
-import jax.numpy as jnp
 
 from mindjax import checks
-from mindjax.train.stage import Stage, StageConfig, n_actions, render_poses
+from mindjax.train.stage import Stage, StageConfig, frame_on_path
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,10 +32,7 @@ class Data(NamedTuple):
 
 
 def prepare(ctx, params, extra, batch, key):
-    q = batch.questions
-    t = jax.random.randint(key, n_actions(q).shape, 0, n_actions(q) + 1)
-    pose = jnp.take_along_axis(q.poses, t[:, None, None], axis=1)
-    return Data(rgb=render_poses(q.scene, pose, ctx.camera).rgb[:, 0])
+    return Data(rgb=frame_on_path(ctx, batch.questions, key).rgb[:, 0])
 
 
 def loss(ctx, params, extra, data, key):
