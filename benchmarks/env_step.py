@@ -38,7 +38,7 @@ with contextlib.redirect_stdout(sys.stderr):  # mujoco.mjx prints warp import no
     import jax.numpy as jnp
     import numpy as np
 
-    from mindjax.scenes.house import generate_house
+    from mindjax.scenes.generator import generate_house
     from mindjax.sim.env import EnvConfig, EQAEnv, make_episode
     from mindjax.actions import FORWARD, TURN_LEFT, TURN_RIGHT
     from mindjax.sim.physics import PhysicsConfig

@@ -44,7 +44,7 @@ with contextlib.redirect_stdout(sys.stderr):  # mujoco.mjx prints warp import no
     import numpy as np
     from mujoco import mjx
 
-    from mindjax.scenes.house import generate_house
+    from mindjax.scenes.generator import generate_house
     from mindjax.sim.camera import SEG_CEILING, SEG_FLOOR, SEG_VOID, CameraConfig, camera_rays, render
     from mindjax.sim.physics import Physics, PhysicsConfig
 

@@ -32,7 +32,7 @@ from hypothesis import strategies as st
 
 from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.scenes.catalogue import ROOM_STYLES
-from mindjax.scenes.house import generate_house
+from mindjax.scenes.generator import generate_house
 from mindjax.sim.camera import (
     CEILING_RGB, SEG_CEILING, SEG_FLOOR, SEG_VOID, VOID_RGB, CameraConfig, camera_rays, render,
 )

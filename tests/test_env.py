@@ -14,7 +14,7 @@ import pytest
 
 from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.scenes.config import CONTACT_SKIN
-from mindjax.scenes.house import generate_house
+from mindjax.scenes.generator import generate_house
 from mindjax.scenes.navigation import distance_field, geodesic_distance
 from mindjax.sim.camera import CameraConfig
 from mindjax.sim.env import AutoResetWrapper, EnvConfig, Episode, EQAEnv, make_episode

@@ -65,7 +65,7 @@ def test_semantic_labels():
 
 
 def test_box_classes_of_a_house():
-    from mindjax.scenes.house import generate_house
+    from mindjax.scenes.generator import generate_house
     from mindjax.scenes import HouseConfig
 
     house = generate_house(3, HouseConfig(max_rooms=3))

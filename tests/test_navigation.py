@@ -16,7 +16,7 @@ from hypothesis.extra import numpy as hnp
 from mindjax.scenes import navigation
 from mindjax.scenes.arrays import PARK_Z
 from mindjax.scenes.config import AGENT_RADIUS, AGENT_TOP, HouseConfig
-from mindjax.scenes.house import generate_house
+from mindjax.scenes.generator import generate_house
 from mindjax.scenes.navigation import distance_field, geodesic_distance
 
 SHAPE = (11, 14)  # small, non-square grid for the reference comparisons (catches i/j mix-ups)

@@ -20,7 +20,7 @@ from hypothesis.extra import numpy as hnp
 
 from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.scenes.config import AGENT_RADIUS, AGENT_TOP, CONTACT_SKIN
-from mindjax.scenes.house import generate_house
+from mindjax.scenes.generator import generate_house
 from mindjax.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from mindjax.sim.physics import Physics, PhysicsConfig, wrap_angle
 from mindjax.sim.soak import make_walk, random_actions
@@ -246,7 +246,7 @@ ACTIONS = st.sampled_from([FORWARD, FORWARD, FORWARD, FORWARD, TURN_LEFT, TURN_R
 )
 def test_random_walks_stay_clear_of_boxes(rollout, base, pose_seed, actions):
     seeds = base * B + np.arange(B)
-    # about 1 seed in 400 fails in the house generator itself (scenes.house _place_on draws
+    # about 1 seed in 400 fails in the house generator itself (scenes.generator _place_on draws
     # uniform(lo, hi) with hi < lo by rounding); that is not this file's subject
     assume(all(_generates(s) for s in seeds))
     houses, scenes = houses_and_scenes(seeds)

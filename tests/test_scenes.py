@@ -18,7 +18,8 @@ from mindjax.scenes import catalogue
 from mindjax.scenes.arrays import PARK_Z
 from mindjax.scenes.catalogue import COLORS, OBJECT_KINDS, ROOM_TYPES
 from mindjax.scenes.config import HouseConfig
-from mindjax.scenes.house import RELATIONS, generate_house
+from mindjax.scenes.generator import generate_house
+from mindjax.scenes.house import RELATIONS
 
 CFG = HouseConfig()
 N_HOUSES = 40  # houses checked for structural invariants
@@ -464,7 +465,7 @@ def _footprint_gap(a, b):
 
 def test_next_to_is_complete(houses):
     """Floor objects of one room whose footprints are closer than NEXT_TO_GAP are next to each other, others not."""
-    from mindjax.scenes.house import NEXT_TO_GAP
+    from mindjax.scenes.generator import NEXT_TO_GAP
 
     n_near = 0
     for h in houses:

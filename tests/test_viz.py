@@ -100,7 +100,7 @@ def test_gif_inset(tmp_path):
 @pytest.fixture(scope="module")
 def house():
     from mindjax.scenes.config import HouseConfig
-    from mindjax.scenes.house import generate_house
+    from mindjax.scenes.generator import generate_house
     return generate_house(0, HouseConfig())
 
 

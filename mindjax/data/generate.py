@@ -23,7 +23,7 @@ from mindjax.data.config import FORMAT_VERSION, DataConfig
 from mindjax.data.questions import QUESTION_TYPES, generate_questions
 from mindjax.data.vocab import ANSWER_VOCAB, MAX_QUESTION_TOKENS, encode
 from mindjax.scenes.arrays import DEFAULT_MAX_BOXES
-from mindjax.scenes.house import generate_house
+from mindjax.scenes.generator import generate_house
 
 PARTIAL = ".partial"
 

@@ -47,7 +47,7 @@ def episode_pictures(run: str, question: int, out_dir: str, data: Optional[str] 
                      level: int = 0, others: Optional[dict] = None, max_actions: int = EVAL_MAX_ACTIONS) -> dict:
     """Write mental_images_q<Q>.png (MIND runs), episode_q<Q>.gif and topdown_q<Q>.png into
     out_dir; `others` maps a legend name to another run whose path is drawn on the same map."""
-    from mindjax.scenes.house import generate_house
+    from mindjax.scenes.generator import generate_house
     from mindjax.eval.imagery import trained_ahead
     from mindjax.viz import episode_gif_with_inset, future_frames, mental_image_grid, plot_episode_paths
 

@@ -39,7 +39,7 @@ import numpy as np
 from mindjax.data.loader import Loader
 from mindjax.data.storage import MANIFEST, Dataset, load_dataset, recovery_rows
 from mindjax.models.perception import box_classes
-from mindjax.scenes.house import generate_house
+from mindjax.scenes.generator import generate_house
 from mindjax.sim.camera import CameraConfig
 from mindjax.train.agent import Agent, AgentConfig
 from mindjax.train.cache import build_cache
