@@ -211,7 +211,7 @@ def _recovery_demos(demo, cfg: DataConfig, scene, centers, rng, targets, a, b, n
     when it walks past, turns away or stops short (what DART's noise-injected demonstrations show;
     an expert path shows only the states on its own way in), each with the way back and the stop.
     Returns the standing ones: "recovers" (which question, 0 .. N-1) and the path fields of a
-    question (mindjax.data.storage._RECOVERY_OWN)."""
+    question (mindjax.data.writer._RECOVERY_OWN)."""
     L = cfg.max_actions
     lo, hi = cfg.recovery_range
     owner, starts = [], []
@@ -222,7 +222,7 @@ def _recovery_demos(demo, cfg: DataConfig, scene, centers, rng, targets, a, b, n
             owner.append(i)
             starts.append(np.r_[centers[near[rng.integers(len(near))]], (rng.integers(n_turns) - n_turns // 2) * turn])
     if not owner:
-        from mindjax.data.storage import _RECOVERY_OWN, _empty_questions
+        from mindjax.data.writer import _RECOVERY_OWN, _empty_questions
 
         empty = _empty_questions(L)
         return {k: empty[k] for k in ("recovers",) + _RECOVERY_OWN}
@@ -289,7 +289,7 @@ def generate(out: str, cfg: DataConfig, seed: int = 0, workers: int = 1, overwri
 
     `stop_after` (for tests of resumption): return after that many houses were newly done, as a kill would.
     """
-    from mindjax.data import storage
+    from mindjax.data import storage, writer
 
     if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
         raise ValueError(f"seed must be a non-negative integer (got {seed!r})")
@@ -351,6 +351,6 @@ def generate(out: str, cfg: DataConfig, seed: int = 0, workers: int = 1, overwri
     if any(r is None for r in results):
         missing = [i for i, r in enumerate(results) if r is None]
         raise RuntimeError(f"houses {missing[:10]} could not be read back from {partial}")
-    manifest = storage.write_dataset(out, cfg, int(seed), results, split_of_houses(cfg, seed))
+    manifest = writer.write_dataset(out, cfg, int(seed), results, split_of_houses(cfg, seed))
     shutil.rmtree(partial)
     return manifest
