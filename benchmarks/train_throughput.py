@@ -109,7 +109,7 @@ import optax
 
 from mindjax.cli import enable_compilation_cache
 from mindjax.data.config import preset
-from mindjax.data.expert import SPAWN_LEVELS
+from mindjax.data.spawns import SPAWN_LEVELS
 from mindjax.data.storage import load_dataset
 from mindjax.data.targets import target_fields
 from mindjax.sim.camera import CameraConfig

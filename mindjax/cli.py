@@ -254,7 +254,7 @@ def _eval_imagery(args, agent, params, data) -> int:
 
 
 def cmd_viz_episode(args) -> int:
-    from mindjax.data.expert import SPAWN_LEVELS
+    from mindjax.data.spawns import SPAWN_LEVELS
     from mindjax.eval.pictures import episode_pictures
 
     out = args.out or os.path.join(args.run, "pictures")
@@ -298,7 +298,7 @@ def main(argv=None) -> int:
     st.add_argument("dir")
     st.add_argument("--json", action="store_true", help="one JSON object on stdout")
     st.set_defaults(func=cmd_data_stats)
-    from mindjax.data.expert import SPAWN_LEVELS
+    from mindjax.data.spawns import SPAWN_LEVELS
     from mindjax.eval.evaluate import EVAL_BATCH, SPAWN_HEADINGS
     from mindjax.eval.metrics import DEFAULT_SUCCESS_RADIUS
     from mindjax.train.agent import SIZES, VARIANTS

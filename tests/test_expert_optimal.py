@@ -20,7 +20,7 @@ PHYS = PhysicsConfig()
 L = 200  # the dataset presets' budget
 TURN = np.deg2rad(PHYS.turn_deg)
 
-# the batched search the dataset generator runs (mindjax.data.expert); plan_path is the same search
+# the batched search the dataset generator runs (mindjax.data.demonstrations); plan_path is the same search
 # for one pair (tests/test_expert_demo.py)
 _plans = jax.jit(lambda scene, clear, s, t: plan_paths(scene, clear, s, t, PHYS, L))
 

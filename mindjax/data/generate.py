@@ -71,7 +71,7 @@ _DEMO = {}
 
 def demonstrator(cfg: DataConfig):
     """One Demonstrator (jitted functions) per process and config."""
-    from mindjax.data.expert import Demonstrator
+    from mindjax.data.demonstrations import Demonstrator
 
     key = (cfg.frame_size, cfg.max_actions)
     if key not in _DEMO:

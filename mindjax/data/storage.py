@@ -10,7 +10,7 @@
     DIR/<split>/questions.json the rows' question texts and answers, readable
 
 The paths are the minimum-action expert's (mindjax.sim.expert); spawns lie T actions before a path
-reaches the target's position (`mindjax.data.expert.spawn_index`); viewpoints lie inside the
+reaches the target's position (`mindjax.data.spawns.spawn_index`); viewpoints lie inside the
 question's room (since version 4). Version 5 adds the train split's *recovery demonstrations*:
 rows after the questions', one per question (`DataConfig.recovery_demos`), each with its
 question's text, answer and target and an expert path of its own from a random pose near the

@@ -11,7 +11,7 @@ for that level) is invalid: counted as `n_invalid`, never averaged in.
 The protocol is EmbodiedQA's (Das et al. 2018; its training/train_nav.py evaluation): spawns 10,
 30 and 50 actions from the target location (before the question's expert path reaches the target's
 position; the turns on the spot to the viewpoint's heading that follow are not counted, see
-`mindjax.data.expert.spawn_index`), greedy planner and controller,
+`mindjax.data.spawns.spawn_index`), greedy planner and controller,
 at most 100 actions, the metrics of `mindjax.eval.metrics`. Where it departs: EmbodiedQA first
 runs its planner along the expert path up to the spawn (teacher-forced, so the agent starts with
 the path's history in its hidden state); here the agent starts fresh at the spawn, with only what
@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mindjax.data.expert import SPAWN_LEVELS
+from mindjax.data.spawns import SPAWN_LEVELS
 from mindjax.data.loader import Loader
 from mindjax.data.storage import Dataset
 from mindjax.data.questions import QUESTION_TYPES

@@ -36,7 +36,7 @@ from collections.abc import Mapping, Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from mindjax.data.expert import SPAWN_LEVELS
+from mindjax.data.spawns import SPAWN_LEVELS
 
 METRIC_NAMES = (
     "d_0",

@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mindjax.data.expert import SPAWN_LEVELS
+from mindjax.data.spawns import SPAWN_LEVELS
 from mindjax.data.loader import Loader
 from mindjax.data.storage import Dataset, load_dataset
 from mindjax.eval.evaluate import EVAL_MAX_ACTIONS, evaluate_batch, load_agent

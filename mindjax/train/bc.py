@@ -14,7 +14,7 @@ has a ceiling (when to stop turning is ambiguous from one 64x64 frame), so a str
 can hold a short run at the first level forever. Logged as `curriculum_forced`.
 
 Segments start where the agent would be spawned: at an expert pose d actions before the path
-reaches the target's position (`mindjax.data.expert.arrival_index`, as evaluation counts its
+reaches the target's position (`mindjax.data.spawns.arrival_index`, as evaluation counts its
 T-10/30/50 spawns), with a fresh navigator state, and run through the final turns on the spot to
 the stop, so every update's loss covers the final approach and the stop at every level. With
 `spawn` "uniform" (the default) d is drawn uniformly from 1 .. level for each path, so short and
@@ -52,7 +52,7 @@ import jax.numpy as jnp
 
 from mindjax import checks
 from mindjax.actions import STOP
-from mindjax.data.expert import arrival_index
+from mindjax.data.spawns import arrival_index
 from mindjax.train.cache import path_poses
 from mindjax.train.stage import Stage, StageConfig, cross_entropy, frames_at, gather_steps, masked_mean, n_actions
 

@@ -28,7 +28,7 @@ import flax.struct
 import jax
 import jax.numpy as jnp
 
-from mindjax.data.expert import spawn_index
+from mindjax.data.spawns import spawn_index
 from mindjax.data.loader import Batch
 from mindjax.actions import STOP
 from mindjax.sim.env import Episode, EQAEnv, make_episode

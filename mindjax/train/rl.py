@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 from mindjax import checks
-from mindjax.data.expert import SPAWN_LEVELS
+from mindjax.data.spawns import SPAWN_LEVELS
 from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train.episodes import Trajectory, episode_summary, run_episodes, sample_levels, spawn_episodes
 from mindjax.train.rewards import SWITCHES, RewardConfig
