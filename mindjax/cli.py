@@ -83,7 +83,7 @@ def cmd_demo(args) -> int:
     import numpy as np
     from tqdm import tqdm
 
-    from mindjax.rundir import fresh_run_dir
+    from mindjax.train.runs import fresh_run_dir
     from mindjax.scenes import generate_house
     from mindjax.sim import CameraConfig, EnvConfig, Episode, EQAEnv
     from mindjax.sim.rollout import expert_plan, expert_policy, rollout

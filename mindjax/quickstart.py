@@ -15,7 +15,7 @@ import json
 import os
 import time
 
-from mindjax.rundir import fresh_run_dir
+from mindjax.train.runs import fresh_run_dir
 
 # updates per stage and the stage settings of the quickstart
 BUDGET = {

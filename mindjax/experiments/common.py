@@ -99,7 +99,7 @@ class Experiment:
 
     def __init__(self, out: str, budget: Budget, data: Optional[str] = None, quiet: bool = False,
                  workers: int = 2, pretrain: Optional[str] = None):
-        from mindjax.rundir import fresh_run_dir
+        from mindjax.train.runs import fresh_run_dir
 
         self.out = os.path.abspath(out)
         self.budget = budget
@@ -375,7 +375,7 @@ def cli(description: str, argv=None):
 def main(name: str, run, description: str, argv=None) -> dict:
     """The command line of an experiment: parse, pick the folder (a fresh runs/<name>-<budget>[-N]
     by default), run, print where the report is and the verdicts."""
-    from mindjax.rundir import fresh_run_dir
+    from mindjax.train.runs import fresh_run_dir
 
     args = cli(description, argv)
     out = args.out or fresh_run_dir(os.path.join("runs", f"{name}-{args.budget}"), explicit=False)

@@ -16,7 +16,8 @@
     advantage   gae (reverse lax.scan), discounted_returns, MovingAverageBaseline
     rewards     RewardConfig; final_reward r_f, progressive_reward r_p, planned_reward r_m (Trajectory.rewards sums them)
     checkpoint  TrainState, Checkpoints (orbax CheckpointManager), check_finite, params_sha256
-    runs        RunDir: config.json, metrics.jsonl, checkpoints/, summary.json; resume, never overwrite
+    runs        fresh_run_dir (every run's own folder); RunDir: config.json, metrics.jsonl, checkpoints/,
+                summary.json; resume, never overwrite
 """
 
 from mindjax.train.advantage import (

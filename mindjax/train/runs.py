@@ -1,4 +1,5 @@
-"""Run folders for training stages: resolved config, metrics JSONL, checkpoints, summary.json.
+"""Run folders: a fresh one for every run, and for training stages (`RunDir`) the resolved
+config, metrics JSONL, checkpoints and summary.json.
 
     <run>/config.json      the run's agent config and dataset fingerprint (written once)
     <run>/config-<stage>.json  the resolved config of each stage as last run
@@ -6,8 +7,9 @@
     <run>/checkpoints/     orbax CheckpointManager (see mindjax.train.checkpoint.Checkpoints)
     <run>/summary.json     written when a stage ends: final step, final losses, wall time, params_sha256
 
-A run never overwrites another run. `RunDir.open(path, config)`:
-  - a missing or empty folder becomes a new run (mindjax.rundir.fresh_run_dir);
+A run never overwrites another run: every run (a training run, an experiment, the quickstart, the
+demo) writes into a folder of its own, made by `fresh_run_dir`. `RunDir.open(path, config)`:
+  - a missing or empty folder becomes a new run (`fresh_run_dir`);
   - a folder holding a run with the same config is the same run, started again: it is resumed
     (`resumed` is True), so that the same command continues after a crash or a SIGKILL;
   - a folder holding a run with another config, or anything that is not a run, is refused.
@@ -26,7 +28,6 @@ from typing import Any, Mapping, Optional
 import jax
 import numpy as np
 
-from mindjax.rundir import fresh_run_dir
 from mindjax.train.checkpoint import (
     CheckpointConfigError, Checkpoints, describe_differences, _normalised, config_differences, params_sha256,
 )
@@ -63,6 +64,29 @@ def write_json_atomic(path: str, obj: Any) -> None:
         json.dump(obj, f, indent=2, sort_keys=True, allow_nan=False)
         f.write("\n")
     os.replace(tmp, path)
+
+
+def fresh_run_dir(path: str, explicit: bool) -> str:
+    """Create and return a new, empty run folder.
+
+    With an explicit path, that folder must not exist yet or be empty (an error
+    otherwise: nothing on disk is overwritten). With a default path, a busy
+    folder is left alone and `<path>-2`, `<path>-3`, ... is used instead.
+    """
+    def busy(p):
+        return os.path.exists(p) and (not os.path.isdir(p) or os.listdir(p))
+
+    if explicit:
+        if busy(path):
+            raise FileExistsError(f"run folder {path!r} already exists and is not empty; choose another --out")
+        os.makedirs(path, exist_ok=True)
+        return path
+    candidate, n = path, 1
+    while busy(candidate):
+        n += 1
+        candidate = f"{path}-{n}"
+    os.makedirs(candidate, exist_ok=True)
+    return candidate
 
 
 class RunDir:
