@@ -11,7 +11,7 @@ import pytest
 
 import train_helpers as th
 from mindjax.data.loader import Loader
-from mindjax.data.targets import TargetFields, solve_target_fields, target_fields
+from mindjax.data.targets import TargetFields, target_fields
 from mindjax.sim.env import EnvConfig, EQAEnv, make_episode
 from mindjax.train.agent import Agent
 from mindjax.train.episodes import run_episodes, spawn_episodes
@@ -24,7 +24,8 @@ def test_fields_are_the_rollouts_own_and_shared_by_a_target(ds):
     sel = np.flatnonzero(split.selected)
     first = lazy.gather(sel[:3])
     assert lazy.solved.sum() == len(np.unique(lazy.row[sel[:3]])), "a field is solved when it is first asked for"
-    fields = solve_target_fields(split)
+    fields = TargetFields(split)
+    fields.solve()  # every target of the split
     assert fields.solved.all()
     np.testing.assert_array_equal(first, fields.gather(sel[:3]))
     q = split.questions

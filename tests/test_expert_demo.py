@@ -12,7 +12,9 @@ from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.cli import main
 from mindjax.scenes import generate_house
 from mindjax.sim import CameraConfig, EnvConfig, Episode, EQAEnv
-from mindjax.sim.rollout import expert_plan, expert_policy, random_policy, rollout
+from mindjax.actions import STOP
+from mindjax.sim.rollout import expert_plan, expert_policy, rollout
+from mindjax.sim.soak import random_actions
 
 N_HOUSES, N_STEPS = 6, 160
 
@@ -101,12 +103,16 @@ def test_rewards_sum_to_distance_covered(expert_runs):
     np.testing.assert_allclose(total, d0 - np.asarray(final.info["dist_to_target"]), atol=1e-3)
 
 
-def test_random_policy_never_stops_without_p_stop(expert_runs):
+def test_a_policy_that_never_stops_runs_every_step(expert_runs):
     env, scenes, eps, *_ = expert_runs
     scene = jax.tree_util.tree_map(lambda x: x[0], scenes)
     ep = jax.tree_util.tree_map(lambda x: x[0], eps)
-    final, traj = jax.jit(lambda k: rollout(env, random_policy(0.0), env.reset(k, scene, ep), k, 20))(jax.random.key(3))
-    assert not np.any(np.asarray(traj.action) == 3)
+
+    def moves(state, key):  # forward, left or right, never stop
+        return random_actions(key, ())
+
+    final, traj = jax.jit(lambda k: rollout(env, moves, env.reset(k, scene, ep), k, 20))(jax.random.key(3))
+    assert not np.any(np.asarray(traj.action) == STOP)
     assert int(final.info["steps"]) == 20
 
 

@@ -22,7 +22,7 @@ from mindjax.scenes import DEFAULT_MAX_BOXES
 from mindjax.scenes.config import AGENT_RADIUS, AGENT_TOP, CONTACT_SKIN
 from mindjax.scenes.generator import generate_house
 from mindjax.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT
-from mindjax.sim.physics import Physics, PhysicsConfig, wrap_angle
+from mindjax.sim.physics import Physics, PhysicsConfig
 from mindjax.sim.soak import make_walk, random_actions
 
 B = 8  # houses per batch
@@ -32,6 +32,11 @@ OPEN = 0.6  # m: "free space" poses are at least this far from every blocking bo
 MAX_PENETRATION = 0.002  # m into the body (AGENT_RADIUS) tolerated after any action
 SOAK_MIN_CLEARANCE = AGENT_RADIUS - MAX_PENETRATION  # 0.198 m, centre to any blocking footprint
 BATCHED_FIELDS = ("geom_pos", "geom_size", "geom_rbound", "geom_rgba")
+
+
+def wrap_angle(a):
+    """An angle (radians) in [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 # ---------------------------------------------------------------------------

@@ -107,13 +107,6 @@ def _solve(free, origin, cell_size, target_xy):
     return jax.vmap(lambda f, o, c, t: distance_field(f, o, c, t).dist)(free, origin, cell_size, target_xy)
 
 
-def solve_target_fields(split, progress: bool = False) -> TargetFields:
-    """Every distance field of the split's selected questions' targets, solved now."""
-    fields = TargetFields(split, progress)
-    fields.solve()
-    return fields
-
-
 def target_fields(split, progress: bool = False) -> TargetFields:
     """The split's TargetFields, kept on the split (`Split.target_fields`) for every later loader of
     this process (a Table 1 run's stages and evaluations share them); each field is solved the

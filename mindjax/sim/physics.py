@@ -258,7 +258,3 @@ class Physics:
         stay = (action == STOP) | ~((action >= 0) & (action < NUM_ACTIONS))
         path = jnp.where(stay, data.qpos[:3], path)
         return jax.tree_util.tree_map(lambda a, b: jnp.where(stay, a, b), data, moved), path
-
-
-def wrap_angle(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi

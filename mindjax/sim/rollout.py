@@ -60,14 +60,3 @@ def expert_policy(plan: Plan):
         return jnp.where((t < L) & (a >= 0), a, STOP).astype(jnp.int32)
 
     return policy
-
-
-def random_policy(p_stop: float = 0.0):
-    """Uniform over forward / left / right, and stop with probability p_stop."""
-
-    def policy(state: State, key):
-        k1, k2 = jax.random.split(key)
-        move = jax.random.randint(k1, (), 0, 3)
-        return jnp.where(jax.random.uniform(k2) < p_stop, 3, move).astype(jnp.int32)
-
-    return policy
