@@ -4,6 +4,7 @@
     plan = plan_path(scene, clear, start_pose, target_pose, physics, max_actions)
     plan.actions                                                      # (max_actions,) moves, stop, then -1
     plans = plan_paths(scene, clear, starts, targets, physics, max_actions)  # a batch of pairs (B, 3)
+    a = plan_action(plan.actions, t)                                  # its action at step t (stop past its end)
 
 The lattice is the env's: a node is an exact pose (x, y, yaw) reached from the
 start by forward 0.25 m / turn +-9 degree actions. `plan_path` runs a forward
@@ -113,6 +114,15 @@ def plan_paths(scene: SceneArrays, clear, start_poses, target_poses, physics: Ph
     init, layer, finish = _search(scene, clear, physics, max_actions, clearance, goal_radius, any_heading, frontier)
     c = jax.vmap(init)(jnp.asarray(start_poses, jnp.float32), jnp.asarray(target_poses, jnp.float32))
     return jax.vmap(finish)(jax.lax.while_loop(lambda c: ~jnp.all(c["done"]), jax.vmap(layer), c))
+
+
+def plan_action(actions, step) -> jax.Array:
+    """The action an expert path takes at step `step`: its replay, one step at a time. actions
+    (..., L) are laid out as `Plan.actions` (the moves, stop, then -1), step (...) int; stop once
+    the path has ended (and at once when it is all -1: no path was found)."""
+    L = actions.shape[-1]
+    a = jnp.take_along_axis(actions, jnp.clip(step, 0, L - 1)[..., None], axis=-1)[..., 0]
+    return jnp.where((step < L) & (a >= 0), a, STOP).astype(jnp.int32)
 
 
 def _search(scene, clear, physics, max_actions, clearance, goal_radius, any_heading, frontier):

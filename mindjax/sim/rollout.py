@@ -8,8 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from mindjax.sim.env import EQAEnv, State
-from mindjax.sim.expert import Plan, clearance_field, plan_path
-from mindjax.actions import STOP
+from mindjax.sim.expert import Plan, clearance_field, plan_action, plan_path
 
 
 class Transition(NamedTuple):
@@ -51,12 +50,9 @@ def expert_plan(env: EQAEnv, state: State, target_yaw=None, max_actions: int | N
 def expert_policy(plan: Plan):
     """A plan's actions as a policy for `rollout` (the action of step `info["steps"]`; stop after
     the plan's end, and at once when no path was found)."""
-    L = plan.actions.shape[-1]
 
     def policy(state: State, key):
         del key
-        t = state.info["steps"]
-        a = plan.actions[jnp.clip(t, 0, L - 1)]
-        return jnp.where((t < L) & (a >= 0), a, STOP).astype(jnp.int32)
+        return plan_action(plan.actions, state.info["steps"])
 
     return policy

@@ -30,9 +30,9 @@ import jax.numpy as jnp
 
 from mindjax.data.spawns import spawn_index
 from mindjax.data.loader import Batch
-from mindjax.actions import STOP
+from mindjax.actions import FORWARD, STOP, TURN_RIGHT
 from mindjax.sim.env import Episode, EQAEnv, make_episode
-from mindjax.sim.expert import corrective_action
+from mindjax.sim.expert import corrective_action, plan_action
 from mindjax.train.agent import Agent
 from mindjax.train.rewards import RewardConfig, final_reward, planned_reward, progressive_reward
 from mindjax.train.stage import masked_mean
@@ -198,12 +198,11 @@ def scripted_actions(which, episodes: Episodes, steps, key, p_stop: float = 0.05
     uniform over the moves and stop with probability p_stop; "forward". Each is cheap, so all are
     computed and one is picked."""
     B = steps.shape[0]
-    La = episodes.expert_actions.shape[1]
-    a = jnp.take_along_axis(episodes.expert_actions, jnp.clip(steps, 0, La - 1)[:, None], axis=1)[:, 0]
-    expert = jnp.where((steps < La) & (a >= 0), a, STOP).astype(jnp.int32)
+    expert = plan_action(episodes.expert_actions, steps)
     k1, k2 = jax.random.split(key)
-    random = jnp.where(jax.random.uniform(k1, (B,)) < p_stop, STOP, jax.random.randint(k2, (B,), 0, 3))
-    forward = jnp.zeros((B,), jnp.int32)
+    moves = jax.random.randint(k2, (B,), FORWARD, TURN_RIGHT + 1)  # forward, turn left or right
+    random = jnp.where(jax.random.uniform(k1, (B,)) < p_stop, STOP, moves)
+    forward = jnp.full((B,), FORWARD, jnp.int32)
     return jnp.stack([expert, random.astype(jnp.int32), forward])[which]
 
 
