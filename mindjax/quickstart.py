@@ -15,8 +15,8 @@ import json
 import os
 import time
 
-from mindjax.rundir import fresh_run_dir
 from mindjax.train.registry import PRETRAIN_STAGES, stage_steps
+from mindjax.train.runs import fresh_run_dir
 
 # updates per stage (of those it runs, `_plan`) and the stage settings of the quickstart
 BUDGET = stage_steps({"perception": 400, "vae": 150, "imagery": 100, "qa": 2000, "bc": 300, "a2c": 30, "reinforce": 30})

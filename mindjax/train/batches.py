@@ -16,7 +16,7 @@ import numpy as np
 from mindjax.data.loader import Loader
 from mindjax.data.storage import Dataset, recovery_rows
 from mindjax.models.perception import box_classes
-from mindjax.scenes.house import generate_house
+from mindjax.scenes.generator import generate_house
 from mindjax.train.runs import dataset_fingerprint
 from mindjax.train.stage import StageBatch
 
