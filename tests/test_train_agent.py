@@ -81,11 +81,11 @@ def test_replay_reproduces_a_sampled_rollout(mind_agent):
 
 
 def test_planned_reward_after_the_rollout_is_the_per_step_one(mind_agent):
-    """r_m computed after a rollout at its planner steps only, in chunks (`planned_rewards`), equals
+    """r_m computed after a rollout at its planner steps only, in chunks (`rollout_planned_rewards`), equals
     the per-step definition on the agent's own carry: at step t, the QA answer on the carry's last 4
     frames plus the mental image of the imagined code, minus that on its last 5 frames. The answerer's
     buffer rebuilt from the recorded features (`recent_frames`) is the carry's at every step."""
-    from mindjax.train.episodes import planned_rewards, recent_frames
+    from mindjax.train.episodes import rollout_planned_rewards, recent_frames
     from mindjax.train.rewards import planned_reward
 
     agent, params, q = mind_agent
@@ -114,7 +114,7 @@ def test_planned_reward_after_the_rollout_is_the_per_step_one(mind_agent):
     # the steps of running episodes: cut some episodes short, so the count is no multiple of B
     where = np.asarray(rec["planned"]) & (np.arange(T)[:, None] < np.array([T, 7, 4])[None])
     assert 2 * B < where.sum() < where.size and where.sum() % B and (~where).any()
-    got = jax.device_get(jax.jit(planned_rewards, static_argnums=0)(
+    got = jax.device_get(jax.jit(rollout_planned_rewards, static_argnums=0)(
         agent, params, rec["features"], rec["imagined"], where, tokens, tmask, answer))
     want = np.where(where, rec["r_m"], 0.0)
     assert np.abs(want).max() > 1e-2  # the mental image moves the answer

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 from mindjax.eval.metrics import in_room, summary_metrics
 from mindjax.sim.env import Episode, EQAEnv
 from mindjax.train.agent import Agent
-from mindjax.train.episodes import Episodes, scripted_actions
+from mindjax.train.episodes import EpisodeSpecs, scripted_actions
 
 
 def _where(mask, new, old):
@@ -38,7 +38,7 @@ def _where(mask, new, old):
 
 
 @functools.partial(jax.jit, static_argnames=("agent", "env", "slots", "success_radius"))
-def stream_episodes(agent: Agent, env: EQAEnv, params, key, episodes: Episodes, which, slots: int,
+def stream_episodes(agent: Agent, env: EQAEnv, params, key, episodes: EpisodeSpecs, which, slots: int,
                     success_radius: float) -> dict:
     """{"metrics": {name: (N,)} (`mindjax.eval.metrics.summary_metrics`), "logits": (N, A)} of the N
     `episodes` run greedily through `slots` slots. `which`: None for the agent's own navigator, else

@@ -33,7 +33,7 @@ from mindjax.train.rewards import (
 from mindjax.train.runs import RunDir
 from mindjax.train.agent import Agent, AgentConfig, VARIANTS
 from mindjax.train.config import STAGES, TrainConfig, load_config, read_config_file
-from mindjax.train.episodes import Episodes, Trajectory, run_episodes, spawn_episodes
+from mindjax.train.episodes import EpisodeSpecs, Trajectory, run_episodes, spawn_episodes
 from mindjax.train.loop import BuiltStage, build_stage, run_stage, train_stage
 from mindjax.train.restore import StageOrderError
 from mindjax.train.parallel import DataParallel, initialize_distributed
@@ -44,7 +44,7 @@ __all__ = [
     "TrainState", "Checkpoints", "CheckpointConfigError", "NonFiniteLossError", "check_finite",
     "params_sha256", "config_to_dict", "config_differences",
     "RunDir", "Agent", "AgentConfig", "VARIANTS", "STAGES", "TrainConfig", "load_config", "read_config_file",
-    "Episodes", "Trajectory", "run_episodes", "spawn_episodes", "run_stage", "build_stage", "train_stage",
+    "EpisodeSpecs", "Trajectory", "run_episodes", "spawn_episodes", "run_stage", "build_stage", "train_stage",
     "BuiltStage", "StageOrderError",
     "DataParallel", "initialize_distributed",
 ]

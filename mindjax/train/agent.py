@@ -234,7 +234,7 @@ class Agent:
 
     def answer_with_mental_image(self, params, frames, frame_mask, imagined, tokens, token_mask):
         """QA logits for the last 4 of the buffer's frames (..., num_frames, F) plus the mental
-        image of `imagined` (..., D): the r_m input (`mindjax.train.episodes.planned_rewards`)."""
+        image of `imagined` (..., D): the r_m input (`mindjax.train.episodes.rollout_planned_rewards`)."""
         feat = self.perception.features(params["perception"], self.mental_image(params, imagined))
         frames, mask = with_mental_image(frames, frame_mask, feat)
         return self.qa.answer(params["qa"], frames, mask, tokens, token_mask)

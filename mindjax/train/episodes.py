@@ -14,7 +14,7 @@ Rewards per step (paper Sec. 4.4; each switched by RewardConfig):
   r_p  progressive: the env's geodesic Dist(s_t) - Dist(s_t+1)
   r_m  planned (MIND only, at planner steps): P(o* | 4 frames + M_t) - P(o* | 5 frames),
        computed after the scan from the recorded features and imagined codes, at the planner
-       steps only, batched (`planned_rewards`)
+       steps only, batched (`rollout_planned_rewards`)
   r_f  final, at the episode's last step: 1 + lambda_f * max(N_max - n, 0) if the answer is right
 An episode that runs out of actions ends there too (the agent answers then): N_max is part of
 the task, so the last step is terminal for the advantage estimates, never bootstrapped.
@@ -42,7 +42,7 @@ SCRIPTED = DRIVERS[1:]  # the navigators that take the agent's place (run_episod
 
 
 @flax.struct.dataclass
-class Episodes:
+class EpisodeSpecs:
     """B episodes to run: each a house, a spawn, a target and a question."""
 
     scene: object  # SceneArrays (B, ...)
@@ -58,7 +58,7 @@ class Episodes:
     distance: Optional[jax.Array] = None  # (B, G, G) the targets' distance fields (None: solved by the rollout)
 
 
-def spawn_episodes(batch: Batch, level, room=None) -> Episodes:
+def spawn_episodes(batch: Batch, level, room=None) -> EpisodeSpecs:
     """Episodes from a loader Batch, starting at spawn `level` (B,) int (0 T-10, 1 T-30, 2 T-50).
     An item whose spawn at that level is missing (its path is too short) is not valid."""
     level = jnp.asarray(level, jnp.int32)
@@ -72,7 +72,7 @@ def spawn_episodes(batch: Batch, level, room=None) -> Episodes:
     start = jnp.take_along_axis(batch.spawn_pose, level[:, None, None], axis=1)[:, 0]
     ok = jnp.take_along_axis(batch.spawn_valid, level[:, None], axis=1)[:, 0]
     room = jnp.full(level.shape, -1, jnp.int32) if room is None else jnp.asarray(room, jnp.int32)
-    return Episodes(scene=batch.scene, start_pose=start, target_xy=batch.target_pose[:, :2],
+    return EpisodeSpecs(scene=batch.scene, start_pose=start, target_xy=batch.target_pose[:, :2],
                     target_yaw=batch.target_pose[:, 2], expert_actions=expert, tokens=batch.tokens,
                     token_mask=batch.token_mask, answer=batch.answer, room=room, valid=batch.valid & ok,
                     distance=batch.target_distance)
@@ -115,7 +115,7 @@ class Trajectory:
         return self.r_p + self.r_m + self.r_f
 
 
-def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episodes,
+def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: EpisodeSpecs,
                  rewards: RewardConfig = RewardConfig(), greedy: bool = False, driver="agent",
                  record_frames: bool = False, p_stop: float = 0.05, corrective: bool = False) -> Trajectory:
     """Roll out B episodes for env.config.max_actions steps (see the module docstring). `driver`:
@@ -171,7 +171,7 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
     final_logits = jnp.where(ended[:, None], agent.qa.answer(params["qa"], frames, fmask, episodes.tokens,
                                                              episodes.token_mask), 0.0)
     correct = jnp.argmax(final_logits, -1) == episodes.answer
-    r_m = (planned_rewards(agent, params, rec["features"], rec["imagined"], rec["planned"], episodes.tokens,
+    r_m = (rollout_planned_rewards(agent, params, rec["features"], rec["imagined"], rec["planned"], episodes.tokens,
                            episodes.token_mask, episodes.answer, rewards)
            if planned_on else jnp.zeros((T, B), jnp.float32))
     r_f = jnp.where(rec["done"], final_reward(correct, n, rewards)[None], 0.0)
@@ -192,7 +192,7 @@ def scripted_index(driver: str):
     return None if driver == "agent" else SCRIPTED.index(driver)
 
 
-def scripted_actions(which, episodes: Episodes, steps, key, p_stop: float = 0.05) -> jax.Array:
+def scripted_actions(which, episodes: EpisodeSpecs, steps, key, p_stop: float = 0.05) -> jax.Array:
     """(B,) the actions of scripted driver SCRIPTED[which] (`which` may be traced) at step `steps`
     (B,): "expert", the dataset's expert path from the spawn (stop once it has ended); "random",
     uniform over the moves and stop with probability p_stop; "forward". Each is cheap, so all are
@@ -214,7 +214,7 @@ def recent_frames(features, t, b, num_frames: int):
     return features[jnp.clip(steps, 0), b[:, None]], steps >= 0
 
 
-def planned_rewards(agent: Agent, params: dict, features, imagined, where, tokens, token_mask, answer,
+def rollout_planned_rewards(agent: Agent, params: dict, features, imagined, where, tokens, token_mask, answer,
                     rewards: RewardConfig = RewardConfig()) -> jax.Array:
     """r_m (T, B) of a rollout, computed after it, only at the steps `where` (T, B) holds (the
     planner's steps of running episodes; 0 elsewhere): the mental image of that step's imagined

@@ -95,7 +95,7 @@ def loss(ctx, params, extra, data, key):
     return nll, {"nll": nll}, {}
 
 
-STAGE = Stage(name="imagery", config=ImageryStageConfig, trains=("imagery",), needs=("vae",), agrees_with=("vae",), prepare=prepare,
-              loss=loss, Data=Data, key_metric="nll",
+STAGE = Stage(name="imagery", config=ImageryStageConfig, trains=("imagery",), needs=("vae",), agrees_with=("vae",),
+              prepare=prepare, loss=loss, Data=Data, key_metric="nll",
               frames=lambda ctx: ctx.config.batch_size * (ctx.config.window + horizon(ctx)),
               cache_poses=path_poses, frozen_frames=frozen_frames)
