@@ -9,7 +9,8 @@ by side in one process.
 Without --run it evaluates the small MIND agent's fresh parameters behind a scripted driver (the
 expert by default: deterministic, so the two settings must give the same per-episode metrics, and
 `same_metrics` says whether they did); with --run, that run's navigator (`--driver agent`). Without
---data it generates the tiny preset into runs/bench-data-tiny once (about 3 minutes on 2 cores).
+--data (or --run) it generates the tiny preset into ~/.cache/mindjax/bench-data-tiny once (one to
+two minutes on 2 cores), the folder benchmarks/train_throughput.py reads it from too.
 Each setting is compiled and run once before its R timed repeats; repeats alternate between the
 settings, and `speedup` is the ratio of their median wall times.
 
@@ -29,26 +30,15 @@ with contextlib.redirect_stdout(sys.stderr):  # mujoco.mjx prints warp import no
     import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from _common import environment, write_json  # noqa: E402
+from _common import bench_data, environment, write_json  # noqa: E402
 
 SETTINGS = {"lockstep": False, "stream": True}
-
-
-def tiny_dataset(path: str) -> str:
-    from mindjax.data import preset
-    from mindjax.data.generate import generate
-
-    if not os.path.isfile(os.path.join(path, "manifest.json")):
-        print(f"generating the tiny preset into {path} (once)", file=sys.stderr)
-        generate(path, preset("tiny"), seed=0, workers=1, progress=False)
-    return path
 
 
 def main(argv=None) -> dict:
     import time
 
     from mindjax.cli import enable_compilation_cache
-    from mindjax.data import load_dataset
     from mindjax.eval.evaluate import evaluate, load_agent
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -76,8 +66,8 @@ def main(argv=None) -> dict:
         if driver == "agent":
             raise SystemExit("--driver agent needs --run (a trained navigator)")
         agent = Agent(load_config("mind", size="small").agent)
-        params, data = agent.init(jax.random.key(0)), args.data or tiny_dataset(os.path.join("runs", "bench-data-tiny"))
-    ds = load_dataset(data)
+        params, data = agent.init(jax.random.key(0)), args.data
+    ds = bench_data(data)[0]
 
     def once(stream):
         return evaluate(agent, params, ds, args.split, batch_size=args.batch, driver=driver, stream=stream,
