@@ -29,14 +29,11 @@ JSON `goal`: {"ratio": GOAL_RATIO, "against", "per_config": {"<size>/<variant>/<
 from __future__ import annotations
 
 import statistics
-import time
 
 import numpy as np
 
-from .common import Update, timed_updates
+from .common import Update, each_config, timed_updates
 from .env_only import EnvOnlyPool
-
-from _common import log
 
 GOAL_RATIO = 1.0 / 3.0  # a2c env frames/s >= a third of env_step.py's steps/s at the same batch
 
@@ -94,18 +91,11 @@ def bench_a2c(variant, size, batch, ds, args, env_only):
 
 def run(args, ds, sizes, variants, batches, env_only: EnvOnlyPool) -> dict:
     """{size: {variant: {B: the a2c entry}}}."""
-    out = {}
-    for size in sizes:
-        for variant in variants:
-            for b in batches:
-                t0 = time.perf_counter()
-                r = bench_a2c(variant, size, b, ds, args, env_only.get(b, variant, size))
-                out.setdefault(size, {}).setdefault(variant, {})[str(b)] = r
-                log(f"a2c {size} {variant} B={b}: {r['env_frames_per_s']:.0f} env frames/s "
-                    f"({r['update_s']:.2f} s/update), env-only {r['env_only_steps_per_s']:.0f} steps/s, "
-                    f"env share {r['env_share']:.2f}, active {r['active_share']:.2f}, "
-                    f"compile {r['compile_s']:.1f} s [{time.perf_counter() - t0:.0f} s]")
-    return out
+    return each_config(
+        sizes, variants, batches, lambda v, size, b: bench_a2c(v, size, b, ds, args, env_only.get(b, v, size)),
+        lambda size, v, b, r: f"a2c {size} {v} B={b}: {r['env_frames_per_s']:.0f} env frames/s "
+        f"({r['update_s']:.2f} s/update), env-only {r['env_only_steps_per_s']:.0f} steps/s, "
+        f"env share {r['env_share']:.2f}, active {r['active_share']:.2f}, compile {r['compile_s']:.1f} s")
 
 
 def goal(a2c: dict) -> dict:

@@ -11,11 +11,10 @@ JSON `bc` (the paper size; another size under `<size>.bc`): {variant: {B: {
 from __future__ import annotations
 
 import statistics
-import time
 
-from .common import Update
+from .common import Update, each_config
 
-from _common import log, median_seconds
+from _common import median_seconds
 
 
 def bench_bc(variant, size, batch, ds, args):
@@ -41,12 +40,7 @@ def bench_bc(variant, size, batch, ds, args):
 
 def run(args, ds, sizes, variants, batches) -> dict:
     """{size: {variant: {B: the bc entry}}}."""
-    out = {}
-    for size in sizes:
-        for variant in variants:
-            for b in batches:
-                t0 = time.perf_counter()
-                r = out.setdefault(size, {}).setdefault(variant, {})[str(b)] = bench_bc(variant, size, b, ds, args)
-                log(f"bc {size} {variant} B={b}: {r['env_frames_per_s']:.0f} frames/s ({r['update_s']:.2f} s/update), "
-                    f"compile {r['compile_s']:.1f} s [{time.perf_counter() - t0:.0f} s]")
-    return out
+    return each_config(
+        sizes, variants, batches, lambda v, size, b: bench_bc(v, size, b, ds, args),
+        lambda size, v, b, r: f"bc {size} {v} B={b}: {r['env_frames_per_s']:.0f} frames/s "
+        f"({r['update_s']:.2f} s/update), compile {r['compile_s']:.1f} s")

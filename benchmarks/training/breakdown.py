@@ -33,10 +33,10 @@ import time
 import jax
 import jax.numpy as jnp
 
-from .common import Update
+from .common import Update, each_config
 from .env_only import EnvOnly, EnvOnlyPool
 
-from _common import block, log
+from _common import block
 
 NOTES = [
     "breakdown.per_step_ms: each part jitted alone (unfused, one dispatch per call): estimates; "
@@ -160,15 +160,8 @@ def bench_breakdown(variant, size, batch, ds, args, env_only: EnvOnly):
 
 def run(args, ds, sizes, variants, batches, env_only: EnvOnlyPool) -> dict:
     """{size: {variant: {B: the breakdown entry}}}."""
-    out = {}
-    for size in sizes:
-        for variant in variants:
-            for b in batches:
-                t0 = time.perf_counter()
-                d = bench_breakdown(variant, size, b, ds, args, env_only.get(b, variant, size))
-                out.setdefault(size, {}).setdefault(variant, {})[str(b)] = d
-                log(f"breakdown {size} {variant} B={b} of {d['update_s']:.2f} s: rollout {d['rollout_s']:.2f} s; "
-                    + ", ".join(f"{k} {v:.2f}" for k, v in d["measured_s"].items())
-                    + "; per step ms " + ", ".join(f"{k} {v:.1f}" for k, v in d["per_step_ms"].items())
-                    + f" [{time.perf_counter() - t0:.0f} s]")
-    return out
+    return each_config(
+        sizes, variants, batches, lambda v, size, b: bench_breakdown(v, size, b, ds, args, env_only.get(b, v, size)),
+        lambda size, v, b, d: f"breakdown {size} {v} B={b} of {d['update_s']:.2f} s: rollout {d['rollout_s']:.2f} s; "
+        + ", ".join(f"{k} {x:.2f}" for k, x in d["measured_s"].items())
+        + "; per step ms " + ", ".join(f"{k} {x:.1f}" for k, x in d["per_step_ms"].items()))

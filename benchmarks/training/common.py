@@ -40,7 +40,7 @@ from mindjax.train.loop import INIT_STREAM
 from mindjax.train.programs import jitted_update
 from mindjax.train.restore import template_state
 
-from _common import block
+from _common import block, log
 
 RESOLUTION = 64
 RL_STAGES = FINETUNE_STAGES  # the stages that roll out episodes
@@ -143,3 +143,16 @@ def timed_calls(runs: dict) -> dict:
         out[name] = time.perf_counter() - t0
     return out
 
+
+
+def each_config(sizes, variants, batches, measure, line) -> dict:
+    """{size: {variant: {B: measure(variant, size, B)}}}, and after each a log line:
+    `line(size, variant, B, entry)` and the seconds it took."""
+    out = {}
+    for size in sizes:
+        for variant in variants:
+            for b in batches:
+                t0 = time.perf_counter()
+                r = out.setdefault(size, {}).setdefault(variant, {})[str(b)] = measure(variant, size, b)
+                log(f"{line(size, variant, b, r)} [{time.perf_counter() - t0:.0f} s]")
+    return out
