@@ -43,7 +43,7 @@ def parse_ints(values, flag: str, allow_empty: bool = True) -> list[int]:
 
 def bench_data(path: str | None = None):
     """(the dataset, its folder, whether it was generated now): the one at `path`, or without it
-    the tiny preset in BENCH_DATA, generated there the first time (one to two minutes on 2 cores)
+    the tiny preset in BENCH_DATA, generated there the first time (two to four minutes on 2 cores)
     and again when it cannot be loaded (an older format, a damaged copy); in a temporary folder
     when BENCH_DATA cannot be written."""
     from mindjax.data.config import preset
@@ -59,7 +59,7 @@ def bench_data(path: str | None = None):
         if stale:  # the benchmarks' own copy: made again
             log(f"note: {BENCH_DATA} cannot be used ({e}); generating it again")
     t0 = time.perf_counter()
-    log(f"no --data: generating the tiny preset into {BENCH_DATA} (one to two minutes)")
+    log(f"no --data: generating the tiny preset into {BENCH_DATA} (two to four minutes on 2 cores)")
     try:
         os.makedirs(os.path.dirname(BENCH_DATA), exist_ok=True)
         generate(BENCH_DATA, preset("tiny"), seed=0, workers=2, progress=False, overwrite=stale)

@@ -9,8 +9,8 @@ by side in one process.
 Without --run it evaluates the small MIND agent's fresh parameters behind a scripted driver (the
 expert by default: deterministic, so the two settings must give the same per-episode metrics, and
 `same_metrics` says whether they did); with --run, that run's navigator (`--driver agent`). Without
---data (or --run) it generates the tiny preset into ~/.cache/mindjax/bench-data-tiny once (one to
-two minutes on 2 cores), the folder benchmarks/train_throughput.py reads it from too.
+--data (or --run) it generates the tiny preset into ~/.cache/mindjax/bench-data-tiny once (two to
+four minutes on 2 cores), the folder benchmarks/train_throughput.py reads it from too.
 Each setting is compiled and run once before its R timed repeats; repeats alternate between the
 settings, and `speedup` is the ratio of their median wall times.
 
