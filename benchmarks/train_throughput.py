@@ -1,7 +1,7 @@
 """Training throughput: env frames/s of the a2c and bc updates, the env's share of the a2c time,
 the frozen-input cache's speedup, and every stage's update split into its parts.
 
-    python benchmarks/train_throughput.py [--json FILE] [--data DIR] [--batches 16 64] [--repeats 3]
+    python benchmarks/train_throughput.py [--json FILE] [--data DIR] [--batches 16] [--repeats 3]
                                           [--steps 1] [--max-actions 50] [--sizes paper [small]]
                                           [--stage-batches 16 64] [--markdown FILE]
 
@@ -23,6 +23,11 @@ The JSON (also printed to stdout) holds besides {"environment", "settings", "dat
 after a first call (`compile_s`: trace + compile + one run; with JAX's persistent compilation
 cache, mindjax.cli.enable_compilation_cache, a rerun reads it from the cache). Without --data the
 tiny preset is generated (seed 0) into ~/.cache/mindjax/bench-data-tiny (reused when it is there).
+
+With no arguments it measures the paper-size agent at batch 16 for pacman and mind: a2c, the
+breakdown, bc and the cache (about ten minutes on 2 cores with a cold compilation cache); the
+per-stage page compiles every stage and runs only when asked (--stage-batches 16 64 for the page
+at 16 and 64).
 """
 
 from __future__ import annotations
@@ -52,10 +57,11 @@ NOTES = [
 
 
 def parse_args(argv):
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    # the docstring's first paragraph says what it measures, its last what a run without arguments does
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], epilog=__doc__.strip().split("\n\n")[-1])
     p.add_argument("--json", default=None, help="write the JSON here (it is printed to stdout as well)")
     p.add_argument("--data", default=None, help="dataset folder (default: the tiny preset, generated once and cached)")
-    p.add_argument("--batches", nargs="*", default=["16", "64"], help="a2c batch sizes (default 16 64; none to skip a2c)")
+    p.add_argument("--batches", nargs="*", default=["16"], help="a2c batch sizes (default 16; none to skip a2c)")
     p.add_argument("--bc-batches", nargs="+", default=None, help="bc batch sizes (default: --batches)")
     p.add_argument("--breakdown-batches", nargs="*", default=["16"],
                    help="batches of the rollout / per-part breakdown (default 16; none to skip)")
@@ -66,14 +72,15 @@ def parse_args(argv):
     p.add_argument("--steps", type=int, default=1, help="updates per timed repeat (default 1)")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats, median reported (default 3)")
     p.add_argument("--no-bc", action="store_true", help="skip the bc stage")
-    p.add_argument("--cache-batches", nargs="+", default=["16", "64"],
-                   help="batches of the cached vs uncached bc / qa / imagery updates (default 16 64)")
+    p.add_argument("--cache-batches", nargs="+", default=["16"],
+                   help="batches of the cached vs uncached bc / qa / imagery updates (default 16)")
     p.add_argument("--cache-stages", nargs="+", default=list(cache.CACHED_STAGES), choices=cache.CACHED_STAGES,
                    help="stages of the cached vs uncached comparison (default: all three)")
     p.add_argument("--no-cache", action="store_true", help="skip the cached vs uncached comparison")
-    p.add_argument("--stage-batches", nargs="*", default=["16", "64"],
+    p.add_argument("--stage-batches", nargs="*", default=[],
                    help="batches of the per-stage page: every stage's update and the shares of its parts "
-                        "(default 16 64; none to skip)")
+                        "(default none: the page compiles every stage at each batch, far past ten minutes on 2 cores; "
+                        "16 64 for the page at both)")
     p.add_argument("--stages", nargs="+", default=list(STAGE_DEFS), choices=list(STAGE_DEFS),
                    help="stages of the per-stage page (default: all)")
     p.add_argument("--markdown", default=None, help="write the per-stage page as a Markdown table here")
