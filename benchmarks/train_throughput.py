@@ -18,11 +18,12 @@ whose docstrings say what they measure and the JSON fields they write:
 
 A size other than paper (`--sizes ... small`) puts its a2c, bc and breakdown under `<size>` in the
 JSON ({"small": {"a2c", "bc", "breakdown"}}); `cache` and `stages` are keyed by size themselves.
-The JSON (also printed to stdout) holds besides {"environment", "settings", "dataset", "notes",
-"total_s"}. The steady-state times are medians over --repeats repeats of --steps updates each,
-after a first call (`compile_s`: trace + compile + one run; with JAX's persistent compilation
-cache, mindjax.cli.enable_compilation_cache, a rerun reads it from the cache). Without --data the
-tiny preset is generated (seed 0) into ~/.cache/mindjax/bench-data-tiny (reused when it is there).
+Besides those sections the JSON (also printed to stdout) holds "environment", "settings" (the
+flags), "dataset", "notes" and "total_s". The steady-state times are medians over --repeats
+repeats of --steps updates each, after a first call (`compile_s`: trace + compile + one run; with
+JAX's persistent compilation cache, mindjax.cli.enable_compilation_cache, a rerun reads it from
+the cache). Without --data the tiny preset is generated (seed 0) into
+~/.cache/mindjax/bench-data-tiny (reused when it is there).
 
 With no arguments it measures the paper-size agent at batch 16 for pacman and mind: a2c, the
 breakdown, bc and the cache (about ten minutes on 2 cores with a cold compilation cache); the
