@@ -31,7 +31,7 @@ from mindjax.train.agent import Agent
 from mindjax.train.cache import build_cache
 from mindjax.train.config import load_config
 from mindjax.train.parallel import DataParallel
-from mindjax.train.registry import FINETUNE_STAGES, STAGE_DEFS
+from mindjax.train.registry import STAGE_DEFS
 from mindjax.train.stage import StageContext
 
 # the training loop's own pieces, named in this one place
@@ -43,7 +43,7 @@ from mindjax.train.restore import template_state
 from _common import block, log
 
 RESOLUTION = 64
-RL_STAGES = FINETUNE_STAGES  # the stages that roll out episodes
+RL_STAGES = tuple(name for name, s in STAGE_DEFS.items() if s.rolls_out)  # the stages that roll out episodes
 _RUN = []  # the programs this process has called: an Update of a config met before reuses its program
 
 
