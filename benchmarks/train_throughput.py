@@ -26,7 +26,7 @@ the cache). Without --data the tiny preset is generated (seed 0) into
 ~/.cache/mindjax/bench-data-tiny (reused when it is there).
 
 With no arguments it measures the paper-size agent at batch 16 for pacman and mind: a2c, the
-breakdown, bc and the cache (about ten minutes on 2 cores with a cold compilation cache); the
+breakdown, bc and the cache (10 to 13 minutes on 2 shared cores, cold compilation cache); the
 per-stage page compiles every stage and runs only when asked (--stage-batches 16 64 for the page
 at 16 and 64).
 """
