@@ -4,10 +4,11 @@ its docstring documents: their names are a contract that outside checks read.
 Each script runs as a user runs it, in a subprocess (tests/train_helpers.py: subprocess_env, so
 the suite's compile cache serves it), with the smallest flags it takes: batch 1, one repeat, a
 few steps, and the tiny dataset (the `tiny` fixture) where it takes --data. The JSON it prints
-must be the JSON it writes to --json. Cost on a 2-core CPU shared with other work (load 3-4):
-about 120 s in all with the suite's compile cache warm (train_throughput 55 s, eval_throughput 26 s:
-tracing its many small programs, each of the others 6-12 s), about 7.5 minutes cold, most of it
-compiling train_throughput's updates (3 minutes) and the paper-size models (1.5 minutes).
+must be the JSON it writes to --json. Cost on a 2-core CPU shared with other work: with the
+suite's compile cache warm about 120 s in all at load 3-4 (train_throughput 55 s, eval_throughput
+26 s: tracing its many small programs, each of the others 6-12 s) and 170 s at load 5-6 (about
+105 s of CPU either way); about 7.5 minutes cold, most of it compiling train_throughput's updates
+(3 minutes) and the paper-size models (1.5 minutes).
 """
 
 import json
