@@ -67,13 +67,20 @@ class Demonstrator:
             d_start = geodesic_distance(final.target, start[:2])
             return poses, spawn, idx >= 0, d0, d_start
 
-        def demonstrate(scene, starts, targets):
+        def search(scene, starts, targets):
             # the batch's searches in one loop (plan_paths: no per-layer copy of their tables)
-            plan = plan_paths(scene, clearance_field(scene), starts, targets, physics, L)
+            return plan_paths(scene, clearance_field(scene), starts, targets, physics, L)
+
+        def replays(scene, plan, starts, targets):
             poses, spawn, valid, d0, d_start = jax.vmap(replay, in_axes=(None, 0, 0, 0, 0))(
                 scene, plan.actions, plan.n_actions, starts, targets)
             return plan.actions, poses, plan.n_actions, plan.found, spawn, valid, d0, d_start, plan.overflow
 
+        def demonstrate(scene, starts, targets):
+            return replays(scene, search(scene, starts, targets), starts, targets)
+
+        # its parts, unjitted, for benchmarks/generate_phases.py to time apart
+        self._search_parts = search, replays
         self._demonstrate = jax.jit(demonstrate)
 
     # -- batching helpers: pad every call to a fixed batch so each function compiles once --------
