@@ -199,3 +199,35 @@ def test_plans_replay_exactly_in_the_physics(house):
         assert np.linalg.norm(end[:2] - p.end_pose[i, :2]) < 0.08, i
         assert np.linalg.norm(end[:2] - targets[i, :2]) <= GOAL_RADIUS + 0.08, i
         assert abs((end[2] - targets[i, 2] + np.pi) % (2 * np.pi) - np.pi) <= TURN / 2 + 1e-3, i
+
+
+def test_batched_plans_are_bitwise_the_single_search(house):
+    """`plan_paths` (the searches of a batch on one shared pool of frontier poses) gives bitwise the
+    plans `plan_path` gives each pair alone: with the dataset's frontier, with a frontier so small
+    that layers overflow it (then the first `frontier` poses of a layer are kept, in the single
+    search's order), with a budget that ends searches unfinished, and pairs left inactive."""
+    from mindjax.sim.expert import plan_path
+
+    h, scene = house
+    pts = h.free_points()
+    rng = np.random.default_rng(7)
+    idx = rng.integers(len(pts), size=(10, 2))
+    starts = np.c_[pts[idx[:, 0]], (rng.integers(40, size=10) - 20) * TURN].astype(np.float32)
+    targets = np.c_[pts[idx[:, 1]], (rng.integers(40, size=10) - 20) * TURN].astype(np.float32)
+    starts[3] = targets[3]  # at the goal already: stop at once
+    clear = clearance_field(scene)
+    active = np.ones(10, bool)
+    active[[4, 9]] = False
+    for budget, frontier in ((L, 8192), (L, 48), (25, 8192)):
+        one = jax.jit(jax.vmap(lambda s, t: plan_path(scene, clear, s, t, PHYS, budget, frontier=frontier)))
+        pooled = jax.jit(lambda s, t, a: plan_paths(scene, clear, s, t, PHYS, budget, frontier=frontier, active=a))
+        want, got = jax.device_get(one(starts, targets)), jax.device_get(pooled(starts, targets, active))
+        if frontier == 48:
+            assert want.overflow.any(), "the small frontier overflows"
+        if budget == 25:
+            assert not want.found.all(), "the small budget ends some searches unfinished"
+        assert got.n_actions[3] == 1 and got.found[3]
+        for f in ("actions", "n_actions", "found", "overflow", "frontier_peak", "end_pose"):
+            a, b = np.asarray(getattr(want, f))[active], np.asarray(getattr(got, f))[active]
+            assert a.tobytes() == b.tobytes(), (budget, frontier, f)
+        assert not got.found[~active].any() and (got.actions[~active] == -1).all()

@@ -34,11 +34,13 @@ from mindjax.sim.expert import clearance_field, plan_paths
 class Demonstrator:
     """Jitted, batched viewpoint checks, expert rollouts and replays (one compile per shape)."""
 
-    def __init__(self, env_config: EnvConfig, max_actions: int, render_batch: int = 256, episode_batch: int = 8):
+    def __init__(self, env_config: EnvConfig, max_actions: int, render_batch: int = 256, episode_batch: int = 8,
+                 search_batch: int = 32):
         self.env = EQAEnv(env_config)
         self.max_actions = int(max_actions)
         self.render_batch = int(render_batch)
         self.episode_batch = int(episode_batch)
+        self.search_batch = int(search_batch)
         cam = env_config.camera
         physics = env_config.physics
         env, L = self.env, self.max_actions
@@ -67,21 +69,17 @@ class Demonstrator:
             d_start = geodesic_distance(final.target, start[:2])
             return poses, spawn, idx >= 0, d0, d_start
 
-        def search(scene, starts, targets):
-            # the batch's searches in one loop (plan_paths: no per-layer copy of their tables)
-            return plan_paths(scene, clearance_field(scene), starts, targets, physics, L)
+        def search(scene, starts, targets, active):
+            # plan_paths: the batch's searches on one pool of frontier poses, each layer costing
+            # about their live frontier
+            plan = plan_paths(scene, clearance_field(scene), starts, targets, physics, L, active=active)
+            return plan.actions, plan.n_actions, plan.found, plan.overflow
 
-        def replays(scene, plan, starts, targets):
-            poses, spawn, valid, d0, d_start = jax.vmap(replay, in_axes=(None, 0, 0, 0, 0))(
-                scene, plan.actions, plan.n_actions, starts, targets)
-            return plan.actions, poses, plan.n_actions, plan.found, spawn, valid, d0, d_start, plan.overflow
+        def replays(scene, actions, n_actions, starts, targets):
+            return jax.vmap(replay, in_axes=(None, 0, 0, 0, 0))(scene, actions, n_actions, starts, targets)
 
-        def demonstrate(scene, starts, targets):
-            return replays(scene, search(scene, starts, targets), starts, targets)
-
-        # its parts, unjitted, for benchmarks/generate_phases.py to time apart
-        self._search_parts = search, replays
-        self._demonstrate = jax.jit(demonstrate)
+        self._search = jax.jit(search)
+        self._replay = jax.jit(replays)
 
     # -- batching helpers: pad every call to a fixed batch so each function compiles once --------
 
@@ -108,17 +106,27 @@ class Demonstrator:
         return out
 
     def demonstrate(self, scene, starts, targets) -> dict:
-        """Expert paths from starts (N, 3) to target viewpoints (N, 3). The searches of a batch run in
-        lockstep until its longest is done, so batches group pairs of similar straight-line distance
-        (the order changes no path)."""
+        """Expert paths from starts (N, 3) to target viewpoints (N, 3): searched `search_batch` pairs
+        a call (padded with pairs not searched), replayed `episode_batch` a call (padded with
+        copies of the last). Pairs go in order of straight-line distance (the order changes no path)."""
         starts, targets = np.asarray(starts, np.float32), np.asarray(targets, np.float32)
+        n = len(starts)
         order = np.argsort(np.linalg.norm(starts[:, :2] - targets[:, :2], axis=1), kind="stable")
+        starts, targets = starts[order], targets[order]
+        S = self.search_batch
+        plan = []
+        for i, j in self._chunks(n, S):
+            r = self._search(scene, self._pad(starts[i:j], S), self._pad(targets[i:j], S), np.arange(S) < j - i)
+            plan.append([np.asarray(x)[: j - i] for x in r])
+        actions, n_actions, found, overflow = (np.concatenate(x) for x in zip(*plan))
         B = self.episode_batch
         parts = []
-        for i, j in self._chunks(len(starts), B):
-            r = self._demonstrate(scene, self._pad(starts[order[i:j]], B), self._pad(targets[order[i:j]], B))
+        for i, j in self._chunks(n, B):
+            r = self._replay(scene, self._pad(actions[i:j], B), self._pad(n_actions[i:j], B),
+                             self._pad(starts[i:j], B), self._pad(targets[i:j], B))
             parts.append([np.asarray(x)[: j - i] for x in r])
-        keys = ("actions", "poses", "n_actions", "stopped", "spawn_pose", "spawn_valid", "spawn_d0", "d_start",
-                "overflow")
+        poses, spawn, valid, d0, d_start = (np.concatenate(x) for x in zip(*parts))
         back = np.argsort(order)
-        return {k: np.concatenate([p[n] for p in parts])[back] for n, k in enumerate(keys)}
+        out = dict(actions=actions, poses=poses, n_actions=n_actions, stopped=found, spawn_pose=spawn,
+                   spawn_valid=valid, spawn_d0=d0, d_start=d_start, overflow=overflow)
+        return {k: v[back] for k, v in out.items()}

@@ -26,7 +26,9 @@ carries out the planned move exactly), or only the body's radius within END_ZONE
 of the start or the target (tight starts and viewpoints are left and reached;
 the collision skin may touch there and move the agent by a few cm). The goal: a pose within `goal_radius` of the target position
 whose yaw bin is the target's (any yaw with `any_heading`); the path ends there
-with stop. Pure JAX with static shapes: it jits and vmaps over targets.
+with stop. Pure JAX with static shapes: it jits and vmaps over targets. `plan_paths` runs a
+batch's searches layer by layer on one shared pool of frontier poses (bitwise the same plans,
+at about the cost of their live frontiers).
 """
 
 from __future__ import annotations
@@ -105,15 +107,22 @@ def plan_path(scene: SceneArrays, clear, start_pose, target_pose, physics: Physi
 
 def plan_paths(scene: SceneArrays, clear, start_poses, target_poses, physics: PhysicsConfig = PhysicsConfig(),
                max_actions: int = 200, clearance: float | None = None, goal_radius: float = GOAL_RADIUS,
-               any_heading: bool = False, frontier: int = FRONTIER) -> Plan:
+               any_heading: bool = False, frontier: int = FRONTIER, active=None) -> Plan:
     """`plan_path` for a batch of (start, target) pairs (B, 3) in one house: the same plans, with a
-    leading batch axis. Under `jax.vmap`, `plan_path`'s loop has a batched condition, so every layer
-    of every search would also select its whole visited table (B x nodes) between the old and the new
-    carry; here the searches advance together in one loop that runs until the last is done, and a
-    finished search's layers change nothing (its scatters are masked), so no table is copied."""
-    init, layer, finish = _search(scene, clear, physics, max_actions, clearance, goal_radius, any_heading, frontier)
-    c = jax.vmap(init)(jnp.asarray(start_poses, jnp.float32), jnp.asarray(target_poses, jnp.float32))
-    return jax.vmap(finish)(jax.lax.while_loop(lambda c: ~jnp.all(c["done"]), jax.vmap(layer), c))
+    leading batch axis. `active` (B,) bool, optional: the pairs to search (the others come back not
+    found, with no work spent on them).
+
+    The searches advance together, one layer of all of them per loop step, and share one pool of
+    frontier poses: each search's poses lie in one contiguous block of the pool, in its own order,
+    and a search leaves the pool when it is done. Each layer expands only a prefix of the pool that
+    holds all its poses (the smallest of a ladder of static sizes, picked by `lax.switch`), so a
+    layer costs about the batch's live frontier, not B x `frontier`: frontiers are mostly far below
+    `frontier`, finished searches wait for the longest, and most layers of a batch expand a few
+    hundred to a few thousand poses per search. Candidates keep the index a single search gives
+    them (action group x `frontier` + the pose's slot in its search's frontier), so every bid, win
+    and kept pose is the one `plan_path` finds, and the plans are bitwise its plans."""
+    return _pooled_search(scene, clear, jnp.asarray(start_poses, jnp.float32), jnp.asarray(target_poses, jnp.float32),
+                          physics, max_actions, clearance, goal_radius, any_heading, frontier, active)
 
 
 def plan_action(actions, step) -> jax.Array:
@@ -271,3 +280,167 @@ def corrective_action(free, df, target_yaw, pose, physics: PhysicsConfig = Physi
     dyaw = jnp.arctan2(jnp.sin(target_yaw - yaw), jnp.cos(target_yaw - yaw))
     settle_turn = jnp.where(jnp.abs(dyaw) <= 0.5 * turn, STOP, jnp.where(dyaw > 0, TURN_LEFT, TURN_RIGHT))
     return jnp.where(arrived, settle_turn, walk).astype(jnp.int32)
+
+
+def _pool_sizes(capacity: int, smallest: int = 1024) -> tuple[int, ...]:
+    """The static prefix sizes a pooled layer may expand: powers of two from `smallest`, then the pool's capacity."""
+    sizes, p = [], min(smallest, capacity)
+    while p < capacity:
+        sizes.append(p)
+        p *= 2
+    return tuple(sizes) + (capacity,)
+
+
+def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearance, goal_radius, any_heading, frontier,
+                   active):
+    """`plan_paths`' search (its docstring): the layers of `_search` for B pairs at once on one pool."""
+    L, F = int(max_actions), int(frontier)
+    B = starts.shape[0]
+    if L < 1 or F < 1:
+        raise ValueError(f"plan_path: max_actions ({max_actions}) and frontier ({frontier}) must be positive")
+    if (L + 1) * 128 * 3 * F >= 2 ** 31:  # the layer's bids are int32
+        raise ValueError(f"plan_path: max_actions={L} x frontier={F} too large (need (L + 1) * 384 * F < 2**31)")
+    K = int(round(360.0 / physics.turn_deg))
+    if abs(K * physics.turn_deg - 360.0) > 1e-6:
+        raise ValueError(f"plan_path: turn_deg={physics.turn_deg} must divide 360 degrees")
+    need = jnp.float32(physics.agent_radius + physics.contact_skin if clearance is None else clearance)
+    loose = jnp.float32(physics.agent_radius)
+    free = jnp.asarray(scene.free, bool)
+    G0, G1 = free.shape
+    N = G0 * G1 * K
+    if B * N >= 2 ** 31:
+        raise ValueError(f"plan_paths: {B} pairs x {N} lattice bins exceed an int32 table index")
+    origin, cell = jnp.asarray(scene.grid_origin, jnp.float32), jnp.asarray(scene.cell_size, jnp.float32)
+    step, turn = jnp.float32(physics.forward_m), jnp.float32(np.deg2rad(physics.turn_deg))
+    C, S, M = 3 * F, 128, B * F  # a search's candidates, switch counts compared up to S, the pool's capacity
+    active = jnp.ones((B,), bool) if active is None else jnp.asarray(active, bool)
+
+    def node_of(xy, k):
+        ij = jnp.clip(cell_of(xy, origin, cell), 0, jnp.array([G0 - 1, G1 - 1]))
+        return (ij[..., 0] * G1 + ij[..., 1]) * K + k
+
+    def at_goal(xy, k, target):
+        near = jnp.linalg.norm(xy - target[..., :2], axis=-1) <= goal_radius
+        k_target = jnp.mod(jnp.round(target[..., 2] / turn).astype(jnp.int32), K)
+        return near if any_heading else near & (k == k_target)
+
+    def need_at(xy, start, target):
+        ends = (jnp.linalg.norm(xy - start[..., :2], axis=-1) <= END_ZONE) | \
+               (jnp.linalg.norm(xy - target[..., :2], axis=-1) <= END_ZONE)
+        return jnp.where(ends, loose, need)
+
+    k0 = jnp.mod(jnp.round(starts[:, 2] / turn).astype(jnp.int32), K)
+    n0 = node_of(starts[:, :2], k0)
+    found0 = active & at_goal(starts[:, :2], k0, targets)
+    done0 = ~active | found0
+    cnt0 = (~done0).astype(jnp.int32)
+    off0 = jnp.cumsum(cnt0) - cnt0
+    slot0 = jnp.where(done0, M, off0)  # each searching pair's start pose at the head of its block
+    b_all = jnp.arange(B, dtype=jnp.int32)
+    # table[b * N + node]: as plan_path's table of pair b (codes parent node * 4 + action, local to the pair)
+    table = jnp.full((B * N,), -1, jnp.int32).at[b_all * N + n0].set(N * 4)
+    fr = dict(xy=jnp.zeros((M, 2), jnp.float32).at[slot0].set(starts[:, :2], mode="drop"),
+              yaw=jnp.zeros((M,), jnp.float32).at[slot0].set(starts[:, 2], mode="drop"),
+              k=jnp.zeros((M,), jnp.int32).at[slot0].set(k0, mode="drop"),
+              node=jnp.zeros((M,), jnp.int32).at[slot0].set(n0, mode="drop"),
+              sid=jnp.zeros((M,), jnp.int32).at[slot0].set(b_all, mode="drop"),
+              switches=jnp.zeros((M,), jnp.int32), fwd=jnp.zeros((M,), bool))
+    init = dict(layer=jnp.int32(0), table=table, fr=fr, off=off0, cnt=cnt0,
+                d=jnp.zeros((B,), jnp.int32), found=found0, goal_node=n0, done=done0,
+                peak=jnp.ones((B,), jnp.int32), end=starts)
+
+    def layer(P, c):
+        """One layer of every searching pair, expanding the pool's first P poses (P >= their number)."""
+        Q = min(3 * P, M)
+        fr, table, off, cnt, done = c["fr"], c["table"], c["off"], c["cnt"], c["done"]
+        d = c["layer"] + 1
+        total = jnp.sum(cnt)
+        p = jnp.arange(P, dtype=jnp.int32)
+        valid = p < total
+        b = jnp.clip(fr["sid"][:P], 0, B - 1)
+        slot = p - off[b]  # the pose's slot in its own search's frontier
+        xy0, yaw0, kk, node0 = fr["xy"][:P], fr["yaw"][:P], fr["k"][:P], fr["node"][:P]
+        start, target = starts[b], targets[b]
+        head = jnp.stack([jnp.cos(yaw0), jnp.sin(yaw0)], -1)
+        ahead, mid = xy0 + step * head, xy0 + 0.5 * step * head
+        fwd_ok = (valid & _free_at(free, origin, cell, ahead) & _free_at(free, origin, cell, mid)
+                  & (_clearance_at(clear, origin, cell, ahead) >= need_at(ahead, start, target))
+                  & (_clearance_at(clear, origin, cell, mid) >= need_at(mid, start, target)))
+        xy = jnp.concatenate([ahead, xy0, xy0])
+        yaw = jnp.concatenate([yaw0, yaw0 + turn, yaw0 - turn])
+        kl, kr = jnp.mod(kk + 1, K), jnp.mod(kk - 1, K)
+        k = jnp.concatenate([kk, kl, kr])
+        base = node0 - kk
+        node = jnp.concatenate([node_of(ahead, kk), base + kl, base + kr])
+        bc = jnp.tile(b, 3)
+        gnode = bc * N + node
+        ok = jnp.concatenate([fwd_ok, valid, valid]) & (table[gnode] < 0)
+        group = jnp.repeat(jnp.arange(3, dtype=jnp.int32), P)
+        is_fwd = group == 0
+        act = jnp.array([FORWARD, TURN_LEFT, TURN_RIGHT], jnp.int32)[group]
+        first = d == 1
+        switches = jnp.tile(fr["switches"][:P], 3) + (~first & (jnp.tile(fr["fwd"][:P], 3) != is_fwd))
+        index = group * F + jnp.tile(slot, 3)  # the candidate's index in its own search (plan_path's layer)
+        value = (d * S + (S - 1 - jnp.minimum(switches, S - 1))) * C + (C - 1 - index)
+        table = table.at[jnp.where(ok, gnode, B * N)].max(value, mode="drop")
+        win = ok & (table[gnode] == value)
+        table = table.at[jnp.where(win, gnode, B * N)].set(jnp.tile(node0, 3) * 4 + act, mode="drop")
+        goal = win & at_goal(xy, k, targets[bc])
+        # per search: its wins in each action group (its block of each group's P candidates is
+        # [off, off + cnt)), their ranks in its own candidate order, its first goal
+        w = win.reshape(3, P).astype(jnp.int32)
+        pc = jnp.concatenate([jnp.zeros((3, 1), jnp.int32), jnp.cumsum(w, axis=1)], axis=1)  # (3, P + 1)
+        lo = jnp.minimum(off, P)
+        wins = pc[:, jnp.minimum(off + cnt, P)] - pc[:, lo]  # (3, B)
+        count = jnp.sum(wins, axis=0)
+        before = jnp.cumsum(wins, axis=0) - wins  # wins of the search in the earlier groups
+        rank = (pc[:, :P] - pc[:, lo][:, b] + before[:, b]).reshape(-1)
+        g = jnp.full((B,), 3 * P, jnp.int32).at[jnp.where(goal, bc, B)].min(jnp.arange(3 * P, dtype=jnp.int32),
+                                                                         mode="drop")
+        found = g < 3 * P
+        g = jnp.where(found, g, 0)
+        live = ~done
+        now_done = found | (count == 0) | (d >= L - 1)
+        stay = live & ~now_done
+        ncnt = jnp.where(stay, jnp.minimum(count, F), 0)
+        noff = jnp.cumsum(ncnt) - ncnt
+        keep = win & (rank < F) & stay[bc]
+        src = jnp.zeros((Q,), jnp.int32).at[jnp.where(keep, noff[bc] + rank, Q)].set(
+            jnp.arange(3 * P, dtype=jnp.int32), mode="drop")
+        new_fr = dict(xy=xy[src], yaw=yaw[src], k=k[src], node=node[src], sid=bc[src], switches=switches[src],
+                      fwd=is_fwd[src])
+        fr = {f: fr[f].at[:Q].set(new_fr[f]) for f in fr}
+        upd = lambda n, o: jnp.where(live.reshape((B,) + (1,) * (n.ndim - 1)), n, o)  # noqa: E731
+        return dict(layer=d, table=table, fr=fr, off=noff, cnt=ncnt,
+                    d=upd(jnp.full((B,), d), c["d"]), found=upd(found, c["found"]), goal_node=upd(node[g], c["goal_node"]),
+                    done=c["done"] | now_done, peak=upd(jnp.maximum(c["peak"], count), c["peak"]),
+                    end=upd(jnp.concatenate([xy[g], yaw[g][:, None]], -1), c["end"]))
+
+    # a loop per prefix size, each running the layers whose pool that size fits best, in one outer
+    # loop that starts again from the smallest size when the pool shrinks (while loops update
+    # their carry in place; a lax.switch between the sizes would copy the table every layer)
+    sizes = _pool_sizes(M)
+
+    def body(c):
+        for lo, P in zip((0,) + sizes[:-1], sizes):
+            c = jax.lax.while_loop(
+                lambda c, lo=lo, P=P: ~jnp.all(c["done"]) & (jnp.sum(c["cnt"]) > lo) & (jnp.sum(c["cnt"]) <= P),
+                lambda c, P=P: layer(P, c), c)
+        return c
+
+    c = jax.lax.while_loop(lambda c: ~jnp.all(c["done"]), body, init)
+
+    d, table, found = c["d"], c["table"], c["found"]
+
+    def back(i, bc):
+        node, acts = bc
+        code = table[b_all * N + node]
+        on = i < d
+        acts = acts.at[b_all, jnp.where(on, d - 1 - i, L)].set(code % 4, mode="drop")
+        return jnp.where(on, code // 4, node), acts
+
+    _, acts = jax.lax.fori_loop(0, L, back, (c["goal_node"], jnp.full((B, L), -1, jnp.int32)))
+    acts = acts.at[b_all, d].set(STOP, mode="drop")
+    acts = jnp.where(found[:, None], acts, -1)
+    return Plan(actions=acts, n_actions=jnp.where(found, d + 1, 0).astype(jnp.int32), found=found,
+                overflow=c["peak"] > F, frontier_peak=c["peak"], end_pose=jnp.where(found[:, None], c["end"], starts))
