@@ -15,6 +15,8 @@ the others (steady state). Phases:
 - render:         the viewpoint candidates' renders for visibility (Demonstrator.visibility)
 - expert/search:  the breadth-first searches of the questions' expert paths (plan_paths)
 - expert/replay:  their replays in the physics, spawns and geodesic distances
+- expert/fields, expert/clearance: the distance fields of the targets and the clearance field,
+                  where solved once per house apart from the replay and the search
 - expert:         the rest of Demonstrator.demonstrate (batching, padding, transfers)
 - replay_check:   the final frames' visibility (_replayed; its renders under replay_check/render)
 - recovery/...:   the same phases for the recovery demonstrations
@@ -163,6 +165,9 @@ def _split_expert(demo, phase, stats):
         demo._demonstrate = both
     else:
         demo._search, demo._replay = timed("search", demo._search), timed("replay", demo._replay)
+        for name in ("_fields", "_clearance"):  # what is solved once per house
+            if hasattr(demo, name):
+                setattr(demo, name, timed(name[1:], getattr(demo, name)))
 
 
 if __name__ == "__main__":

@@ -115,14 +115,41 @@ def plan_paths(scene: SceneArrays, clear, start_poses, target_poses, physics: Ph
     The searches advance together, one layer of all of them per loop step, and share one pool of
     frontier poses: each search's poses lie in one contiguous block of the pool, in its own order,
     and a search leaves the pool when it is done. Each layer expands only a prefix of the pool that
-    holds all its poses (the smallest of a ladder of static sizes, picked by `lax.switch`), so a
-    layer costs about the batch's live frontier, not B x `frontier`: frontiers are mostly far below
-    `frontier`, finished searches wait for the longest, and most layers of a batch expand a few
-    hundred to a few thousand poses per search. Candidates keep the index a single search gives
-    them (action group x `frontier` + the pose's slot in its search's frontier), so every bid, win
-    and kept pose is the one `plan_path` finds, and the plans are bitwise its plans."""
-    return _pooled_search(scene, clear, jnp.asarray(start_poses, jnp.float32), jnp.asarray(target_poses, jnp.float32),
-                          physics, max_actions, clearance, goal_radius, any_heading, frontier, active)
+    holds all its poses (the smallest of a ladder of static sizes), so a layer costs about the
+    batch's live frontier, not B x `frontier`: frontiers are mostly far below `frontier`, finished
+    searches wait for the longest, and most layers of a batch expand a few hundred to a few
+    thousand poses per search. Candidates keep the index a single search gives them (action group
+    x `frontier` + the pose's slot in its search's frontier), so every bid, win and kept pose is
+    the one `plan_path` finds, and the plans are bitwise its plans."""
+    return plan_paths_in(None, scene, clear, start_poses, target_poses, physics, max_actions, clearance, goal_radius,
+                         any_heading, frontier, active)[0]
+
+
+def plan_paths_in(table, scene: SceneArrays, clear, start_poses, target_poses,
+                  physics: PhysicsConfig = PhysicsConfig(), max_actions: int = 200, clearance: float | None = None,
+                  goal_radius: float = GOAL_RADIUS, any_heading: bool = False, frontier: int = FRONTIER,
+                  active=None) -> tuple[Plan, jax.Array]:
+    """`plan_paths` on a caller's table: `table` (B * G * G * K,) int32, its contents ignored (None:
+    a fresh one); returns (the plans, the table). A caller that searches batch after batch passes
+    the last call's table back in, donated (`jax.jit(..., donate_argnums=...)`): filling a table
+    whose memory the process holds already costs a fraction of mapping a fresh one (131 MB for 32
+    pairs on the 160 x 160 grid)."""
+    init, layer, finish, sizes = _pooled_search(
+        scene, clear, jnp.asarray(start_poses, jnp.float32), jnp.asarray(target_poses, jnp.float32), physics,
+        max_actions, clearance, goal_radius, any_heading, frontier, active, table)
+
+    # a loop per prefix size, each running the layers whose pool that size fits best, in one outer
+    # loop that starts again from the smallest size when the pool shrinks (while loops update
+    # their carry in place; a lax.switch between the sizes would copy the table every layer)
+    def body(c):
+        for lo, P in zip((0,) + sizes[:-1], sizes):
+            c = jax.lax.while_loop(
+                lambda c, lo=lo, P=P: ~jnp.all(c["done"]) & (jnp.sum(c["cnt"]) > lo) & (jnp.sum(c["cnt"]) <= P),
+                lambda c, P=P: layer(P, c), c)
+        return c
+
+    c = jax.lax.while_loop(lambda c: ~jnp.all(c["done"]), body, init)
+    return finish(c), c["table"]
 
 
 def plan_action(actions, step) -> jax.Array:
@@ -292,8 +319,10 @@ def _pool_sizes(capacity: int, smallest: int = 1024) -> tuple[int, ...]:
 
 
 def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearance, goal_radius, any_heading, frontier,
-                   active):
-    """`plan_paths`' search (its docstring): the layers of `_search` for B pairs at once on one pool."""
+                   active, table=None):
+    """`plan_paths`' search (its docstring) in parts, as `_search`'s for B pairs on one pool: the
+    carry `init`, `layer(P, carry)` one action deeper (expanding the pool's first P poses, P >= their
+    number), `finish(carry)` -> Plan, and the ladder of sizes P."""
     L, F = int(max_actions), int(frontier)
     B = starts.shape[0]
     if L < 1 or F < 1:
@@ -338,7 +367,13 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
     slot0 = jnp.where(done0, M, off0)  # each searching pair's start pose at the head of its block
     b_all = jnp.arange(B, dtype=jnp.int32)
     # table[b * N + node]: as plan_path's table of pair b (codes parent node * 4 + action, local to the pair)
-    table = jnp.full((B * N,), -1, jnp.int32).at[b_all * N + n0].set(N * 4)
+    if table is None:
+        table = jnp.full((B * N,), -1, jnp.int32)
+    else:
+        if table.shape != (B * N,) or table.dtype != jnp.int32:
+            raise ValueError(f"plan_paths_in: table must be ({B * N},) int32 (got {table.shape} {table.dtype})")
+        table = table | -1  # all -1, in the caller's buffer (an op on it, so that its donation is used)
+    table = table.at[b_all * N + n0].set(N * 4)
     fr = dict(xy=jnp.zeros((M, 2), jnp.float32).at[slot0].set(starts[:, :2], mode="drop"),
               yaw=jnp.zeros((M,), jnp.float32).at[slot0].set(starts[:, 2], mode="drop"),
               k=jnp.zeros((M,), jnp.int32).at[slot0].set(k0, mode="drop"),
@@ -412,35 +447,26 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
         fr = {f: fr[f].at[:Q].set(new_fr[f]) for f in fr}
         upd = lambda n, o: jnp.where(live.reshape((B,) + (1,) * (n.ndim - 1)), n, o)  # noqa: E731
         return dict(layer=d, table=table, fr=fr, off=noff, cnt=ncnt,
-                    d=upd(jnp.full((B,), d), c["d"]), found=upd(found, c["found"]), goal_node=upd(node[g], c["goal_node"]),
+                    d=upd(jnp.full((B,), d), c["d"]), found=upd(found, c["found"]),
+                    goal_node=upd(node[g], c["goal_node"]),
                     done=c["done"] | now_done, peak=upd(jnp.maximum(c["peak"], count), c["peak"]),
                     end=upd(jnp.concatenate([xy[g], yaw[g][:, None]], -1), c["end"]))
 
-    # a loop per prefix size, each running the layers whose pool that size fits best, in one outer
-    # loop that starts again from the smallest size when the pool shrinks (while loops update
-    # their carry in place; a lax.switch between the sizes would copy the table every layer)
-    sizes = _pool_sizes(M)
+    def finish(c):
+        d, table, found = c["d"], c["table"], c["found"]
 
-    def body(c):
-        for lo, P in zip((0,) + sizes[:-1], sizes):
-            c = jax.lax.while_loop(
-                lambda c, lo=lo, P=P: ~jnp.all(c["done"]) & (jnp.sum(c["cnt"]) > lo) & (jnp.sum(c["cnt"]) <= P),
-                lambda c, P=P: layer(P, c), c)
-        return c
+        def back(i, bc):
+            node, acts = bc
+            code = table[b_all * N + node]
+            on = i < d
+            acts = acts.at[b_all, jnp.where(on, d - 1 - i, L)].set(code % 4, mode="drop")
+            return jnp.where(on, code // 4, node), acts
 
-    c = jax.lax.while_loop(lambda c: ~jnp.all(c["done"]), body, init)
+        _, acts = jax.lax.fori_loop(0, L, back, (c["goal_node"], jnp.full((B, L), -1, jnp.int32)))
+        acts = acts.at[b_all, d].set(STOP, mode="drop")
+        acts = jnp.where(found[:, None], acts, -1)
+        return Plan(actions=acts, n_actions=jnp.where(found, d + 1, 0).astype(jnp.int32), found=found,
+                    overflow=c["peak"] > F, frontier_peak=c["peak"],
+                    end_pose=jnp.where(found[:, None], c["end"], starts))
 
-    d, table, found = c["d"], c["table"], c["found"]
-
-    def back(i, bc):
-        node, acts = bc
-        code = table[b_all * N + node]
-        on = i < d
-        acts = acts.at[b_all, jnp.where(on, d - 1 - i, L)].set(code % 4, mode="drop")
-        return jnp.where(on, code // 4, node), acts
-
-    _, acts = jax.lax.fori_loop(0, L, back, (c["goal_node"], jnp.full((B, L), -1, jnp.int32)))
-    acts = acts.at[b_all, d].set(STOP, mode="drop")
-    acts = jnp.where(found[:, None], acts, -1)
-    return Plan(actions=acts, n_actions=jnp.where(found, d + 1, 0).astype(jnp.int32), found=found,
-                overflow=c["peak"] > F, frontier_peak=c["peak"], end_pose=jnp.where(found[:, None], c["end"], starts))
+    return init, layer, finish, _pool_sizes(M)
