@@ -309,11 +309,16 @@ def corrective_action(free, df, target_yaw, pose, physics: PhysicsConfig = Physi
     return jnp.where(arrived, settle_turn, walk).astype(jnp.int32)
 
 
-def _pool_sizes(capacity: int, smallest: int = 1024) -> tuple[int, ...]:
-    """The static prefix sizes a pooled layer may expand: powers of two from `smallest`, then the pool's capacity."""
+def _pool_sizes(capacity: int, smallest: int = 1024, fine_from: int = 8192) -> tuple[int, ...]:
+    """The static prefix sizes a pooled layer may expand: powers of two from `smallest`, from
+    `fine_from` on with 1.5 x each between them (the large layers take most of a search's time, and
+    a layer's cost follows its prefix size), then the pool's capacity. Each size is one loop to
+    compile (about 2 s each on two cores)."""
     sizes, p = [], min(smallest, capacity)
     while p < capacity:
         sizes.append(p)
+        if p >= fine_from and p * 3 // 2 < capacity:
+            sizes.append(p * 3 // 2)
         p *= 2
     return tuple(sizes) + (capacity,)
 
@@ -348,8 +353,10 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
         ij = jnp.clip(cell_of(xy, origin, cell), 0, jnp.array([G0 - 1, G1 - 1]))
         return (ij[..., 0] * G1 + ij[..., 1]) * K + k
 
-    def at_goal(xy, k, target):
-        near = jnp.linalg.norm(xy - target[..., :2], axis=-1) <= goal_radius
+    def near_goal(xy, target):
+        return jnp.linalg.norm(xy - target[..., :2], axis=-1) <= goal_radius
+
+    def at_goal(near, k, target):
         k_target = jnp.mod(jnp.round(target[..., 2] / turn).astype(jnp.int32), K)
         return near if any_heading else near & (k == k_target)
 
@@ -360,7 +367,8 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
 
     k0 = jnp.mod(jnp.round(starts[:, 2] / turn).astype(jnp.int32), K)
     n0 = node_of(starts[:, :2], k0)
-    found0 = active & at_goal(starts[:, :2], k0, targets)
+    near0 = near_goal(starts[:, :2], targets)
+    found0 = active & at_goal(near0, k0, targets)
     done0 = ~active | found0
     cnt0 = (~done0).astype(jnp.int32)
     off0 = jnp.cumsum(cnt0) - cnt0
@@ -379,6 +387,7 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
               k=jnp.zeros((M,), jnp.int32).at[slot0].set(k0, mode="drop"),
               node=jnp.zeros((M,), jnp.int32).at[slot0].set(n0, mode="drop"),
               sid=jnp.zeros((M,), jnp.int32).at[slot0].set(b_all, mode="drop"),
+              near=jnp.zeros((M,), bool).at[slot0].set(near0, mode="drop"),
               switches=jnp.zeros((M,), jnp.int32), fwd=jnp.zeros((M,), bool))
     init = dict(layer=jnp.int32(0), table=table, fr=fr, off=off0, cnt=cnt0,
                 d=jnp.zeros((B,), jnp.int32), found=found0, goal_node=n0, done=done0,
@@ -420,7 +429,10 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
         table = table.at[jnp.where(ok, gnode, B * N)].max(value, mode="drop")
         win = ok & (table[gnode] == value)
         table = table.at[jnp.where(win, gnode, B * N)].set(jnp.tile(node0, 3) * 4 + act, mode="drop")
-        goal = win & at_goal(xy, k, targets[bc])
+        # a turn stays where its pose is: whether that is within the goal radius was found when the
+        # pose was made (its flag in the pool), only a forward's end point is measured
+        near = jnp.concatenate([near_goal(ahead, target), fr["near"][:P], fr["near"][:P]])
+        goal = win & at_goal(near, k, jnp.tile(target, (3, 1)))
         # per search: its wins in each action group (its block of each group's P candidates is
         # [off, off + cnt)), their ranks in its own candidate order, its first goal
         w = win.reshape(3, P).astype(jnp.int32)
@@ -442,8 +454,8 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
         keep = win & (rank < F) & stay[bc]
         src = jnp.zeros((Q,), jnp.int32).at[jnp.where(keep, noff[bc] + rank, Q)].set(
             jnp.arange(3 * P, dtype=jnp.int32), mode="drop")
-        new_fr = dict(xy=xy[src], yaw=yaw[src], k=k[src], node=node[src], sid=bc[src], switches=switches[src],
-                      fwd=is_fwd[src])
+        new_fr = dict(xy=xy[src], yaw=yaw[src], k=k[src], node=node[src], sid=bc[src], near=near[src],
+                      switches=switches[src], fwd=is_fwd[src])
         fr = {f: fr[f].at[:Q].set(new_fr[f]) for f in fr}
         upd = lambda n, o: jnp.where(live.reshape((B,) + (1,) * (n.ndim - 1)), n, o)  # noqa: E731
         return dict(layer=d, table=table, fr=fr, off=noff, cnt=ncnt,
