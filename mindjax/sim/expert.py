@@ -86,6 +86,26 @@ def _clearance_at(clear, origin, cell, xy):
             + (1 - fx) * fy * clear[i, j + 1] + fx * fy * clear[i + 1, j + 1])
 
 
+def _clearance_quads(clear):
+    """(G - 1, G - 1, 4): each cell's 2 x 2 block of the clearance field, in `_clearance_at`'s order."""
+    return jnp.stack([clear[:-1, :-1], clear[1:, :-1], clear[:-1, 1:], clear[1:, 1:]], -1)
+
+
+def _clearance_at_quads(quads, origin, cell, xy):
+    """`_clearance_at` from `_clearance_quads(clear)`: the same arithmetic on the same four values,
+    read by one gather (a quarter of the index arithmetic; the searches read it twice a pose)."""
+    n, m = quads.shape[0] + 1, quads.shape[1] + 1
+    u = (xy - origin) / cell - 0.5
+    i0 = jnp.floor(u).astype(jnp.int32)
+    f = u - i0
+    i = jnp.clip(i0[..., 0], 0, n - 2)
+    j = jnp.clip(i0[..., 1], 0, m - 2)
+    fx, fy = jnp.clip(f[..., 0], 0, 1), jnp.clip(f[..., 1], 0, 1)
+    q = quads[i, j]
+    return ((1 - fx) * (1 - fy) * q[..., 0] + fx * (1 - fy) * q[..., 1]
+            + (1 - fx) * fy * q[..., 2] + fx * fy * q[..., 3])
+
+
 def _free_at(free, origin, cell, xy):
     ij = cell_of(xy, origin, cell)
     n, m = free.shape
@@ -345,6 +365,7 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
     if B * N >= 2 ** 31:
         raise ValueError(f"plan_paths: {B} pairs x {N} lattice bins exceed an int32 table index")
     origin, cell = jnp.asarray(scene.grid_origin, jnp.float32), jnp.asarray(scene.cell_size, jnp.float32)
+    quads = _clearance_quads(jnp.asarray(clear))
     step, turn = jnp.float32(physics.forward_m), jnp.float32(np.deg2rad(physics.turn_deg))
     C, S, M = 3 * F, 128, B * F  # a search's candidates, switch counts compared up to S, the pool's capacity
     active = jnp.ones((B,), bool) if active is None else jnp.asarray(active, bool)
@@ -408,8 +429,8 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
         head = jnp.stack([jnp.cos(yaw0), jnp.sin(yaw0)], -1)
         ahead, mid = xy0 + step * head, xy0 + 0.5 * step * head
         fwd_ok = (valid & _free_at(free, origin, cell, ahead) & _free_at(free, origin, cell, mid)
-                  & (_clearance_at(clear, origin, cell, ahead) >= need_at(ahead, start, target))
-                  & (_clearance_at(clear, origin, cell, mid) >= need_at(mid, start, target)))
+                  & (_clearance_at_quads(quads, origin, cell, ahead) >= need_at(ahead, start, target))
+                  & (_clearance_at_quads(quads, origin, cell, mid) >= need_at(mid, start, target)))
         xy = jnp.concatenate([ahead, xy0, xy0])
         yaw = jnp.concatenate([yaw0, yaw0 + turn, yaw0 - turn])
         kl, kr = jnp.mod(kk + 1, K), jnp.mod(kk - 1, K)
@@ -436,7 +457,8 @@ def _pooled_search(scene, clear, starts, targets, physics, max_actions, clearanc
         # per search: its wins in each action group (its block of each group's P candidates is
         # [off, off + cnt)), their ranks in its own candidate order, its first goal
         w = win.reshape(3, P).astype(jnp.int32)
-        pc = jnp.concatenate([jnp.zeros((3, 1), jnp.int32), jnp.cumsum(w, axis=1)], axis=1)  # (3, P + 1)
+        # (3, P + 1); an associative scan runs in about half the time of cumsum's reduce-window on CPU
+        pc = jnp.concatenate([jnp.zeros((3, 1), jnp.int32), jax.lax.associative_scan(jnp.add, w, axis=1)], axis=1)
         lo = jnp.minimum(off, P)
         wins = pc[:, jnp.minimum(off + cnt, P)] - pc[:, lo]  # (3, B)
         count = jnp.sum(wins, axis=0)
