@@ -35,7 +35,6 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--preset", default="small")
