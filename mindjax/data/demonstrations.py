@@ -12,8 +12,8 @@ object is read from `SceneArrays.box_object`.
 Expert (`mindjax.sim.expert.plan_paths`, a batch at a time): per target, a breadth-first search over the env's
 action lattice from the real start pose finds a minimum-action path to the viewpoint's position
 (within 0.1 m) and heading (its 9-degree bin), ending with stop. The plan's actions are then
-carried out by the env's physics (`EQAEnv.transition`, from the start pose) inside `lax.scan`,
-which records the poses: the last is where the actions take the agent, what the dataset checks
+carried out by the env's physics (`EQAEnv.transition`, from the start pose) in a loop that
+records the poses: the last is where the actions take the agent, what the dataset checks
 (near the target, the target in view). A path not found within `max_actions` is marked not
 stopped (and dropped by the dataset).
 """
