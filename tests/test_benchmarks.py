@@ -8,7 +8,8 @@ must be the JSON it writes to --json. Cost on a 2-core CPU shared with other wor
 suite's compile cache warm about 120 s in all at load 3-4 (train_throughput 55 s, eval_throughput
 26 s: tracing its many small programs, each of the others 6-12 s) and 170 s at load 5-6 (about
 105 s of CPU either way); about 7.5 minutes cold, most of it compiling train_throughput's updates
-(3 minutes) and the paper-size models (1.5 minutes).
+(3 minutes) and the paper-size models (1.5 minutes). The two generation scripts add about 80 s
+(their Demonstrator's compilation; generate_ab compiles it twice, the second from the cache).
 """
 
 import json
@@ -95,6 +96,25 @@ def test_soak(tmp_path):
     assert r["actions"] == 2 and r["houses"] == 1 and r["steps_per_house"] == 2
     assert isinstance(r["met"], bool) and r["penetration_m"] >= 0
     assert set(r["worst"]) == {"house_seed", "action", "pose"}
+
+
+def test_generate_phases(tmp_path):
+    r = run_benchmark(tmp_path, "generate_phases", "--preset", "tiny", "--houses", "2")
+    assert r["houses"] == 2 and len(r["per_house"]) == 2 and r["steady_houses"] == 1
+    for h in r["per_house"]:
+        positive(h, "wall_s", "expert/search", "expert/replay", "render")
+    positive(r, "steady_total_s", "steady_per_house_s", "first_house_s")
+    assert sum(r["phases_share"].values()) == pytest.approx(1.0, abs=0.02)
+
+
+def test_generate_ab_against_this_checkout(tmp_path):
+    # the base is this checkout itself: the two Demonstrators are the same code, so every house's
+    # outputs must be bitwise equal (the field a real before/after comparison rests on)
+    repo = os.path.join(BENCHMARKS, "..")
+    r = run_benchmark(tmp_path, "generate_ab", repo, "--preset", "tiny", "--houses", "0-1")
+    assert r["identical"] is True and r["houses"] == [0, 1]
+    assert len(r["base_s"]) == len(r["this_s"]) == 2
+    positive(r, "steady_median_base_s", "steady_median_this_s", "median_per_house_speedup", "total_speedup")
 
 
 # the training benchmarks' smallest run: the small pacman agent at batch 1, 2-action rollouts; the
