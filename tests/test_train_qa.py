@@ -26,8 +26,9 @@ def _qa_params(run, cfg):
     return load_stage_params([str(run)], "qa", cfg, loop.camera_for(cfg.agent), ("qa",))["qa"]
 
 
-@pytest.mark.parametrize("stage", ["qa", "bc", "imagery"])
-def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path, stage):
+@pytest.mark.parametrize("stage, extra", [("qa", {}), ("qa", {"qa.recovery_share": 0.5}), ("bc", {}),
+                                          ("imagery", {})], ids=["qa", "qa-recovery", "bc", "imagery"])
+def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path, stage, extra):
     from mindjax.train import cache as cache_lib
 
     st = STAGE_DEFS[stage]
@@ -39,7 +40,7 @@ def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path, sta
         return real_build(*a, **k)
 
     for cache in (True, False):
-        cfg = th.run_config("mind", **{f"{stage}.cache": cache})
+        cfg = th.run_config("mind", **{f"{stage}.cache": cache, **extra})
         run = tmp_path / str(cache)
         loop.build_cache = counting
         try:
@@ -61,6 +62,53 @@ def test_cached_frozen_inputs_train_like_rendering(tiny, mind_run, tmp_path, sta
     start = (load_stage_params([mind_run], st.init_from, cfg, ctx.camera, st.trains) if st.init_from
              else template_state(st, ctx, jax.random.fold_in(jax.random.key(0), loop.INIT_STREAM)).params)
     assert params_sha256(jax.device_get(params[True])) != params_sha256(jax.device_get(start))
+
+
+def test_answered_poses_are_a_question_s_last_frames_and_a_recovery_s_first():
+    from mindjax.train.qa import answered_poses
+
+    n = np.array([7, 3, 7, 2, 0])
+    recovery = np.array([False, False, True, True, False])
+    want = np.array([[2, 3, 4, 5, 6],  # a question: the 5 poses before its stop
+                     [-1, -1, 0, 1, 2],  # a path shorter than 5: masked before its start
+                     [0, 1, 2, 3, 4],  # a recovery demonstration: its first 5 poses
+                     [0, 1, -1, -1, -1],  # ... only those before its end
+                     [-1, -1, -1, -1, -1]])
+    np.testing.assert_array_equal(answered_poses(n, recovery, 5), want)
+    np.testing.assert_array_equal(np.asarray(answered_poses(n, recovery, 5, xp=jax.numpy)), want)
+
+
+def test_recovery_rows_are_answered_from_the_frames_at_their_start(tiny, mind_run):
+    """With qa.recovery_share, an epoch holds recovery demonstrations, and the cached features of one
+    are the perception features of the frames rendered at the first poses of its own path."""
+    from mindjax.sim.camera import render
+    from mindjax.train.cache import build_cache
+
+    cfg = th.run_config("mind", **{"qa.recovery_share": 0.5})
+    ds = load_dataset(tiny)
+    ctx = StageContext(Agent(cfg.agent), cfg.stage("qa"), loop.camera_for(cfg.agent))
+    data = BatchSampler(ds, batch_size=4, seed=0, recovery=0.5)
+    q = ds["train"].questions
+    rec = data.recovery
+    assert len(rec) and (q["recovers"][rec] >= 0).all()
+    frozen = load_stage_params([mind_run], "perception", cfg, ctx.camera, ("perception",))
+    cache = build_cache(STAGE_DEFS["qa"], ctx, frozen, data)
+    row = int(rec[0])
+    got = cache.gather(np.array([row]))["feats"][0]  # (N, F)
+    N = cfg.agent.qa.num_frames
+    house = q["house"][row]
+    from mindjax.data.storage import SCENE_FIELDS
+    from mindjax.scenes.arrays import SceneArrays
+
+    scene = SceneArrays(**{f: jax.numpy.asarray(ds["train"].scenes[f][house]) for f in SCENE_FIELDS})
+    n = int(q["n_actions"][row])
+    rgb = jax.vmap(lambda p: render(scene, p, ctx.camera).rgb)(jax.numpy.asarray(q["expert_poses"][row, :N]))
+    want = np.asarray(ctx.agent.features(frozen, rgb))
+    k = min(N, n)
+    np.testing.assert_allclose(np.asarray(got)[:k], want[:k], rtol=1e-4, atol=1e-5)
+    # and a batch marks it: the flag the stage's prepare reads
+    idx = np.array([row, int(data.questions[0])])
+    assert data.loader.batch(idx).recovery.tolist() == [True, False]
 
 
 def test_early_stopping_keeps_the_best_val_parameters(tiny, mind_run, tmp_path, monkeypatch):

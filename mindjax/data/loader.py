@@ -43,6 +43,7 @@ class Batch:
     spawn_d0: jax.Array  # (B, 3) geodesic distance from the spawn to the target
     valid: jax.Array  # (B,) bool: a real question (False on padding)
     index: jax.Array  # (B,) int32 question index within the split's pool
+    recovery: jax.Array  # (B,) bool: the row is a recovery demonstration (mindjax.data.storage), not a question's own
     # (B, G, G) float32 the geodesic distance field to each target, when the loader was asked for
     # them (`target_fields=True`, mindjax.data.targets); otherwise the rollout solves them
     target_distance: Optional[jax.Array] = None
@@ -91,6 +92,7 @@ class Loader:
             poses=jnp.asarray(q["expert_poses"][idx]), pose_mask=jnp.asarray(pmask),
             spawn_pose=jnp.asarray(q["spawn_pose"][idx]), spawn_valid=jnp.asarray(q["spawn_valid"][idx]),
             spawn_d0=jnp.asarray(q["spawn_d0"][idx]), valid=jnp.asarray(valid), index=jnp.asarray(idx),
+            recovery=jnp.asarray(q["recovers"][idx] >= 0),
             target_distance=(jnp.asarray(targets.target_fields(self.split, self.progress).gather(idx))
                              if self.target_fields else None),
         )

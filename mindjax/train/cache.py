@@ -6,7 +6,7 @@ expert frames and encodes them with frozen models (qa: the last five frames thro
 perception CNN; bc: every pose of the path through perception and, for MIND, the VAE; imagery:
 every pose through the VAE) declares two functions on its `Stage`:
 
-    cache_poses(ctx, n_actions (Q,) numpy) -> (Q, K) int   the pose indices it reads (-1: none)
+    cache_poses(ctx, n_actions (Q,), recovery (Q,) bool) -> (Q, K) int   the pose indices it reads (-1: none)
     frozen_frames(ctx, params, rgb (..., S, S, 3)) -> pytree of (..., ...) per-frame outputs
 
 `build_cache` renders each needed pose once (in fixed chunks of poses, one compilation), runs
@@ -191,7 +191,8 @@ def _build(stage, ctx, frozen, data, key, progress) -> FrozenCache:
     split = data.loader.split
     q = split.questions
     n_pool = len(q["house"])
-    poses_idx = np.asarray(stage.cache_poses(ctx, q["n_actions"].astype(np.int64)), np.int64)  # (n_pool, K)
+    poses_idx = np.asarray(stage.cache_poses(ctx, q["n_actions"].astype(np.int64), q["recovers"] >= 0),
+                           np.int64)  # (n_pool, K)
     keep = np.zeros(n_pool, bool)
     keep[np.asarray(data.loader.indices)] = True
     need = (poses_idx >= 0) & keep[:, None]
@@ -225,13 +226,7 @@ def _build(stage, ctx, frozen, data, key, progress) -> FrozenCache:
     return FrozenCache(rows, table, key)
 
 
-def last_poses(n: np.ndarray, k: int) -> np.ndarray:
-    """(Q, k) the pose indices n-k .. n-1 of paths of n actions (-1 before the path's start)."""
-    idx = np.asarray(n)[:, None] - k + np.arange(k)[None]
-    return np.where(idx >= 0, idx, -1)
-
-
-def path_poses(ctx, n: np.ndarray) -> np.ndarray:
+def path_poses(ctx, n: np.ndarray, recovery=None) -> np.ndarray:
     """(Q, L + 1) every pose index 0 .. n of paths of n actions, L = the dataset's longest path
     (ctx.path_length; -1 after the path's end): the `cache_poses` of stages that read a whole path."""
     t = np.arange(ctx.path_length + 1)[None]
