@@ -69,9 +69,12 @@ BUDGETS = {
     #   weight, so what it sets is how hard the critic's regression pulls on the planner it shares
     #   with the policy, and at 0.5 a2c falls behind bc;
     # - DAgger rolls out from the T-10 spawns only: from every level its navigators do no better than
-    #   the random walker at T-10.
+    #   the random walker at T-10;
+    # - perception and qa train their stages' own budgets (1,500 updates; 6,000 with early stopping
+    #   on val, about 5 minutes together): at 600 each the answerer behind oracle navigation reaches
+    #   about half the held-out accuracy that these budgets give, capping every QA column.
     "cpu": Budget("cpu", "small", "small", (0, 1, 2),
-                  stage_steps({"perception": 600, "vae": 5000, "imagery": 400, "qa": 600, "bc": 800, "a2c": 150,
+                  stage_steps({"vae": 5000, "imagery": 400, "bc": 800, "a2c": 150,
                                "reinforce": 150, "dagger": 200}),
                   {"vae.lr": 1e-3, "imagery.lr": 1e-3, "bc.master_accuracy": 0.8, "bc.level_patience": 3,
                    "a2c.max_actions": 60, "reinforce.max_actions": 60, "a2c.batch_size": 16,
@@ -88,10 +91,16 @@ BUDGETS = {
 }
 
 
-def budget(name: str) -> Budget:
+def budget(name: str, seeds: Optional[Sequence[int]] = None) -> Budget:
+    """The budget `name`, with its navigator seeds replaced by `seeds` when given (--seeds)."""
     if name not in BUDGETS:
         raise ValueError(f"--budget: must be one of {list(BUDGETS)} (got {name!r})")
-    return BUDGETS[name]
+    if seeds is None:
+        return BUDGETS[name]
+    seeds = tuple(seeds)
+    if not seeds or len(set(seeds)) != len(seeds) or any(not isinstance(s, int) or s < 0 for s in seeds):
+        raise ValueError(f"--seeds: must be distinct non-negative integers (got {list(seeds)})")
+    return dataclasses.replace(BUDGETS[name], seeds=seeds)
 
 
 class Experiment:
@@ -367,6 +376,8 @@ def cli(description: str, argv=None):
     ap.add_argument("--pretrain", default=None, metavar="RUN",
                     help="use RUN's finished perception, vae, imagery and qa (e.g. another experiment's "
                          "OUT/pretrain) instead of pretraining; RUN is only read")
+    ap.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
+                    help="navigator seeds (default: the budget's; a verdict between close rows needs more, e.g. 0 1 2 3 4)")
     ap.add_argument("--workers", type=int, default=2, help="processes for dataset generation")
     ap.add_argument("--quiet", action="store_true")
     return ap.parse_args(argv)
@@ -379,7 +390,7 @@ def main(name: str, run, description: str, argv=None) -> dict:
 
     args = cli(description, argv)
     out = args.out or fresh_run_dir(os.path.join("runs", f"{name}-{args.budget}"), explicit=False)
-    res = run(out, args.budget, args.data, args.quiet, args.workers, pretrain=args.pretrain)
+    res = run(out, args.budget, args.data, args.quiet, args.workers, pretrain=args.pretrain, seeds=args.seeds)
     out = os.path.abspath(out)
     print(json.dumps({"out": out, "report": os.path.join(out, "report.md"),
                       "claims": [[c["claim"], c["verdict"]] for c in res["claims"]]}, indent=1))
