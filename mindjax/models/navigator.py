@@ -24,6 +24,11 @@ returns to the planner whatever the controller says. The first call of an
 episode, and any call after a stop, is a planner step. One forward is 0.25 m and
 one turn 9 degrees (mindjax.sim.physics).
 
+Auxiliary heads (`aux_heads`, none by default): one linear read-out each of the planner's hidden
+state, trained by behaviour cloning on targets of the expert path (mindjax.train.aux_objectives)
+so that the state itself comes to carry them; no action is computed from them, and their
+parameters exist only when the option names them (a default navigator's tree is unchanged).
+
 PACMAN is `NavigatorConfig(use_mind=False)` (see mindjax.models.baselines).
 
 Outside jit, `planner_step`, `controller_step` and `policy_step` raise
@@ -43,7 +48,10 @@ from mindjax import checks
 from mindjax.actions import NUM_ACTIONS, STOP
 from mindjax.models import _common as C
 
-
+# the auxiliary heads a navigator may have (NavigatorConfig.aux_heads), in this order:
+#   progress   regression: actions left to the path's arrival at the target's position, scaled
+#   stop_near  a logit: the expert stops within the next few actions
+AUX_HEADS = ("progress", "stop_near")
 
 @dataclasses.dataclass(frozen=True)
 class NavigatorConfig:
@@ -59,6 +67,7 @@ class NavigatorConfig:
     controller_hidden: int = 256
     num_actions: int = NUM_ACTIONS
     max_repeats: int = 5  # a planner action is carried out at most this many times in a row
+    aux_heads: tuple[str, ...] = ()  # auxiliary read-outs of the planner state (AUX_HEADS), trained by bc
 
     def __post_init__(self):
         checks.positive_int(self, "image_dim", "image_embed_dim", "question_dim", "mind_dim", "hidden", "input_dim", "action_embed_dim",
@@ -68,6 +77,11 @@ class NavigatorConfig:
         checks.one_of(self, "rnn", ("lstm", "gru"))
         if self.num_actions != NUM_ACTIONS:
             checks.bad(self, "num_actions", f"must be {NUM_ACTIONS} (forward, turn left, turn right, stop)")
+        heads = self.aux_heads
+        # one order, so that one set of heads is one config (and one checkpoint's config)
+        if not (isinstance(heads, tuple) and all(h in AUX_HEADS for h in heads)
+                and list(heads) == [h for h in AUX_HEADS if h in heads]):
+            checks.bad(self, "aux_heads", f"must be a tuple of distinct names from {list(AUX_HEADS)}, in that order")
 
     @property
     def start_action(self) -> int:
@@ -89,6 +103,8 @@ class _NavigatorModule(nn.Module):
         self.value = nn.Dense(1, name="value")
         self.ctrl_hidden = nn.Dense(c.controller_hidden, name="controller_hidden")
         self.ctrl_out = nn.Dense(2, name="controller_out")
+        # linear, so that what a head reads out the planner state itself must hold
+        self.aux_out = {n: nn.Dense(1, name=f"aux_{n}") for n in c.aux_heads}
 
     def planner(self, carry, image, question, prev_action, mind):
         parts = [nn.relu(self.image_proj(image)), question, self.action_embed(prev_action)]
@@ -102,10 +118,14 @@ class _NavigatorModule(nn.Module):
         x = jnp.concatenate([h, nn.relu(self.image_proj(image)), self.action_embed(action)], axis=-1)
         return self.ctrl_out(nn.relu(self.ctrl_hidden(x)))
 
+    def aux(self, h):
+        return {n: head(h)[..., 0] for n, head in self.aux_out.items()}
+
     def __call__(self, carry, image, question, prev_action, mind):
+        # (init only) every layer once, the auxiliary heads too, so that their parameters exist
         carry, logits, value = self.planner(carry, image, question, prev_action, mind)
         h = carry[1] if self.config.rnn == "lstm" else carry
-        return self.controller(h, image, jnp.argmax(logits, -1)), value
+        return self.controller(h, image, jnp.argmax(logits, -1)), value, self.aux(h)
 
 
 @flax.struct.dataclass
@@ -225,6 +245,14 @@ class Navigator(C.PureModel):
         C.check_finite(where, planner_h=planner_h, image=image)
         return self.module.apply({"params": params}, jnp.asarray(planner_h, jnp.float32), jnp.asarray(image, jnp.float32),
                                  jnp.asarray(action, jnp.int32), method=_NavigatorModule.controller)
+
+    def aux_predictions(self, params, planner_h) -> dict:
+        """{head: (...,)} of `config.aux_heads` from planner hidden states (..., hidden): a
+        regression value for "progress", a logit for "stop_near"; {} without heads."""
+        C.check_last_dim("Navigator.aux_predictions", "planner_h", planner_h, self.config.hidden, "NavigatorConfig.hidden")
+        if not self.config.aux_heads:
+            return {}
+        return self.module.apply({"params": params}, jnp.asarray(planner_h, jnp.float32), method=_NavigatorModule.aux)
 
     def policy_step(self, params, key, carry: PolicyCarry, image, question, mind=None, greedy: bool = False,
                     action=None, planned=None):

@@ -259,14 +259,17 @@ class Agent:
         return jax.lax.scan(body, im.initial_carry(actions.shape[1:]), (codes, actions, steps))[1]
 
     # ------------------------------------------------------------------ replay (losses)
-    def replay(self, nav_params, question_enc, features, minds, actions, planned=None) -> PolicyOutput:
+    def replay(self, nav_params, question_enc, features, minds, actions, planned=None, with_hidden: bool = False):
         """The navigator's outputs (T, ...) along a fixed action sequence, with gradients: a scan of
         the teacher-forced `Navigator.policy_step`, the rollout's own step.
 
         features (T, B, F), minds (T, B, H), actions (T, B) int, question_enc (B, Q); planned (T, B)
         bool: where the planner chose the action (a recorded rollout's), or None for an expert's
         action sequence (the planner chooses where it must or where the action changes). The result's
-        `planned` and `forced` are the planner's steps and those where the controller was not asked."""
+        `planned` and `forced` are the planner's steps and those where the controller was not asked.
+        With `with_hidden` (static) the result is (PolicyOutput, planner hidden states (T, B, hidden)):
+        the state after each step, the one its planner update gave where `planned` (what the
+        auxiliary heads read, `Navigator.aux_predictions`)."""
         nav = self.navigator
         use_mind = self.config.uses_mind
         T = actions.shape[0]
@@ -274,7 +277,8 @@ class Agent:
 
         def body(carry, x):
             f, m, a, plan = x
-            return nav.policy_step(nav_params, None, carry, f, question_enc, m if use_mind else None,
-                                   action=a, planned=None if planned is None else plan)
+            carry, out = nav.policy_step(nav_params, None, carry, f, question_enc, m if use_mind else None,
+                                         action=a, planned=None if planned is None else plan)
+            return carry, ((out, nav.planner_hidden(carry.planner)) if with_hidden else out)
 
         return jax.lax.scan(body, nav.initial_carry(actions.shape[1:]), (features, minds, actions, plans), length=T)[1]
