@@ -40,7 +40,12 @@ The planner is supervised at its steps (cross-entropy with the expert action), t
 where it is asked (continue = the expert repeats the action). Both losses use *inflection
 weighting* (Wijmans et al., CVPR 2019): a step whose expert action differs from the previous one
 (the segment's first step, every turn that starts or ends a run, the stop) weighs
-`inflection_weight`, every other step 1, and each loss is the weighted mean over its steps."""
+`inflection_weight`, every other step 1, and each loss is the weighted mean over its steps.
+
+A navigator with auxiliary heads (`NavigatorConfig.aux_heads`) adds their losses on the same
+segments, weighted `aux_weight` (mindjax.train.aux_objectives: the actions left to the arrival,
+whether the stop is near), so that the planner's state is shaped to hold them; dagger's bc term
+adds them too. Without heads nothing of this is computed."""
 
 from __future__ import annotations
 
@@ -53,6 +58,7 @@ import jax.numpy as jnp
 from mindjax import checks
 from mindjax.actions import STOP
 from mindjax.data.spawns import arrival_index
+from mindjax.train import aux_objectives
 from mindjax.train.cache import path_poses
 from mindjax.train.stage import (
     Stage, StageConfig, cross_entropy, frames_at, gather_steps, masked_mean, n_actions, previous_actions,
@@ -67,6 +73,7 @@ class SegmentConfig(StageConfig):
     spawn: str = "uniform"  # a segment's fresh start: "uniform" in 1 .. level actions before `count_from`, or "level"
     count_from: str = "arrival"  # d counts back from the path's "arrival" at the target's position (as evaluation's spawns) or its "stop"
     inflection_weight: float = 3.2  # loss weight of steps where the expert's action changes (1: off); Wijmans et al.
+    aux_weight: float = 1.0  # weight of the auxiliary heads' losses (read only when NavigatorConfig.aux_heads names some)
 
     def __post_init__(self):
         super().__post_init__()
@@ -74,6 +81,7 @@ class SegmentConfig(StageConfig):
         checks.one_of(self, "spawn", ("uniform", "level"))
         checks.one_of(self, "count_from", ("arrival", "stop"))
         checks.number(self, "inflection_weight")
+        checks.number(self, "aux_weight", allow_zero=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +112,7 @@ class Data(NamedTuple):  # time-major (W, B, ...) segments
     mask: jax.Array  # (W, B) the step lies on the segment
     tokens: jax.Array  # (B, Lq)
     token_mask: jax.Array  # (B, Lq)
+    aux_targets: dict  # {head: (W, B)} of the navigator's auxiliary heads ({} without: no leaves)
 
 
 class Extra(NamedTuple):
@@ -152,6 +161,7 @@ def prepare(ctx, params, extra, batch, key):
     else:
         d = top
     start = n - jnp.minimum(jnp.minimum(tail + d, n), W)
+    aux_targets = aux_objectives.segment_targets(agent.config.navigator.aux_heads, b.actions, n, start, W)
     actions = gather_steps(b.actions, start, W)
     t = start[:, None] + jnp.arange(W)[None]
     mask = (t < n[:, None]) & b.valid[:, None]
@@ -165,7 +175,8 @@ def prepare(ctx, params, extra, batch, key):
         minds = agent.imagery_states(params, tm(frames["codes"]), actions)
     else:
         minds = jnp.zeros(actions.shape + (agent.config.imagery.hidden,), jnp.float32)
-    return Data(feats=feats, minds=minds, actions=actions, mask=mask, tokens=b.tokens, token_mask=b.token_mask)
+    return Data(feats=feats, minds=minds, actions=actions, mask=mask, tokens=b.tokens, token_mask=b.token_mask,
+                aux_targets=aux_targets)
 
 
 def inflection_weights(actions, weight):
@@ -179,7 +190,11 @@ def loss(ctx, params, extra, data, key):
     agent = ctx.agent
     q = agent.encode_question(params, data.tokens, data.token_mask)
     # the expert's actions teacher-force the policy's own step: it says where the planner chose
-    rep = agent.replay(params["navigator"], q, data.feats, data.minds, data.actions)
+    heads = agent.config.navigator.aux_heads
+    if heads:
+        rep, hidden = agent.replay(params["navigator"], q, data.feats, data.minds, data.actions, with_hidden=True)
+    else:
+        rep = agent.replay(params["navigator"], q, data.feats, data.minds, data.actions)
     a, mask = data.actions, data.mask
     planned, asked = rep.planned & mask, ~rep.forced & mask
     w = inflection_weights(a, ctx.config.inflection_weight)
@@ -194,7 +209,14 @@ def loss(ctx, params, extra, data, key):
     metrics = {"action_accuracy": acc,
                "planner_accuracy": masked_mean((jnp.argmax(rep.planner_logits, -1) == a).astype(jnp.float32), planned),
                "stop_recall": masked_mean((greedy == STOP).astype(jnp.float32), mask & (a == STOP))}
-    return planner_ce + controller_ce, terms, metrics
+    total = planner_ce + controller_ce
+    if heads:
+        aux_terms, aux_metrics = aux_objectives.aux_losses(agent.navigator, params["navigator"], hidden,
+                                                           data.aux_targets, planned)
+        terms.update(aux_terms)
+        metrics.update(aux_metrics)
+        total = total + ctx.config.aux_weight * aux_objectives.total(aux_terms)
+    return total, terms, metrics
 
 
 def frozen_frames(ctx, params, rgb):

@@ -16,7 +16,9 @@ labels along the rollout's own decisions (`Agent.replay` with the rollout's plan
 
 DAgger trains on the union of the expert's demonstrations and the learner's relabelled states;
 here each update adds bc's own loss on a batch of expert segments (`mindjax.train.bc`, at its
-last curriculum level: every spawn 1 .. `window` actions before the arrival), weighted `bc_weight`.
+last curriculum level: every spawn 1 .. `window` actions before the arrival), weighted `bc_weight`;
+it includes the navigator's auxiliary heads' losses when it has some (`aux_weight`, logged as
+`bc_aux_*`).
 Without it the rollouts' labels, which rarely say stop (a learner seldom reaches the target),
 unlearn the stop: the greedy navigator then never stops (docs/log.md). The relabelled states are the
 current policy's rollouts only, not aggregated over iterations (the navigator starts from bc's
@@ -79,12 +81,13 @@ def loss(ctx, params, extra, data, key):
     planner_ce = masked_mean(cross_entropy(rep.planner_logits, y), to_planner)
     controller_ce = masked_mean(cross_entropy(rep.controller_logits, (y == carried).astype(jnp.int32)), asked)
     taken_agrees = masked_mean((traj.actions == y).astype(jnp.float32), mask)
-    demo_loss, _, demo_metrics = bc.loss(ctx, params, None, data.demo, None)
+    demo_loss, demo_terms, demo_metrics = bc.loss(ctx, params, None, data.demo, None)
+    demo_aux = {f"bc_{k}": v for k, v in {**demo_terms, **demo_metrics}.items() if k.startswith("aux_")}
     terms = {"planner_ce": planner_ce, "controller_ce": controller_ce, "bc_loss": demo_loss}
     metrics = {"label_agreement": taken_agrees,
                "label_stop": masked_mean((y == STOP).astype(jnp.float32), mask),
                "bc_action_accuracy": demo_metrics["action_accuracy"],
-               **episode_summary(traj, data.valid)}
+               **episode_summary(traj, data.valid), **demo_aux}
     return planner_ce + controller_ce + ctx.config.bc_weight * demo_loss, terms, metrics
 
 
