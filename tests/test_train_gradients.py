@@ -50,3 +50,8 @@ def _check_every_leaf_moves(tiny, mind_run, tmp_path, stage, extra):
             if not any(_path(p).startswith(s) for s in skip) and not m]
     assert not dead, f"stage {stage}: parameters with an all-zero gradient on a real batch: {dead}"
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves(after)) and np.isfinite(float(terms["loss"]))
+
+
+def test_every_bc_parameter_gets_a_gradient_with_aux_heads(tiny, mind_run, tmp_path):
+    # the auxiliary heads' losses reach the heads and, through the planner's state, what feeds it
+    _check_every_leaf_moves(tiny, mind_run, tmp_path, "bc", {"agent.navigator.aux_heads": ["progress", "stop_near"]})
