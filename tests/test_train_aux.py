@@ -148,3 +148,15 @@ def test_a_checkpoint_with_heads_and_a_config_without_are_refused_naming_the_fie
     # the run folder itself refuses another bc without them
     with pytest.raises(CheckpointConfigError, match=r"agent\.navigator\.aux_heads"):
         run_stage("bc", tiny, run, plain, steps=1, quiet=True, init_from=mind_run)
+
+
+def test_dagger_s_bc_term_carries_the_heads(tiny, mind_run, tmp_path):
+    # dagger starts from a bc with heads and adds their losses to its bc term: traced, not compiled
+    heads = th.run_config("mind", **WITH_HEADS)
+    bc_run = str(tmp_path / "bc")
+    run_stage("bc", tiny, bc_run, heads, steps=1, quiet=True, init_from=mind_run)
+    with build_stage("dagger", tiny, str(tmp_path / "dagger"), heads, init_from=bc_run) as built:
+        batch = built.dp.shard(built.batches.batch_at(0))
+        _, terms, metrics = jax.eval_shape(built.update, built.state, built.frozen, batch)
+    assert {"bc_aux_progress_mse", "bc_aux_stop_near_bce", "bc_aux_progress_r2"} <= set(metrics)
+    assert "bc_loss" in terms
