@@ -34,7 +34,7 @@ from mindjax.experiments.common import (
 from mindjax.experiments.table1 import PROTOCOLS, TABLES
 
 DEPTH = {"agent.perception.depth_input": True}
-AUX = {"agent.navigator.aux_heads": ["progress"]}
+AUX = {"agent.navigator.aux_heads": ["progress", "stop_near"]}
 OFF_TARGET = {"qa.recovery_share": 0.5}
 PRETRAINING = ("perception", "qa")
 BASE = "PACMAN (BC)"
