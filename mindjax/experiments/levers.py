@@ -3,10 +3,11 @@ and the answerers behind them against the blindfold, on the test split under bot
 protocols, each cell a mean with its 95% interval over questions and seeds.
 
     PACMAN (BC)                          the baseline: RGB perception, bc as the budget trains it
-    PACMAN (BC) + aux heads              bc also regresses the navigator's progress along the path
-                                         from its state (`navigator.aux_heads`)
+    PACMAN (BC) + aux heads              bc also trains read-outs of the navigator's state: the actions
+                                         left to the target and whether the stop is near
+                                         (`agent.navigator.aux_heads`)
     PACMAN (BC), depth input             perception (pretrained again) and so the navigator read depth
-                                         as a fourth channel (`perception.depth_input`)
+                                         as a fourth channel (`agent.perception.depth_input`)
     PACMAN (BC), off-target answerer     the same navigator's pretraining, its answerer trained also on
                                          frames off the target (`qa.recovery_share`)
     forward-only, random                 the scripted walkers, with the baseline's answerer
