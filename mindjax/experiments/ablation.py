@@ -19,8 +19,8 @@ METRICS = ("accuracy", "d_delta", "success", "d_T")
 ROWS = ("MIND (BC)", *VARIANTS)
 
 
-def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None, seeds=None) -> dict:
-    exp = Experiment(out, budget(budget_name, seeds), data, quiet, workers, pretrain)
+def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None, seeds=None, limit=None) -> dict:
+    exp = Experiment(out, budget(budget_name, seeds, limit), data, quiet, workers, pretrain)
     exp.pretrain()
     rows = {"MIND (BC)": [], **{k: [] for k in VARIANTS}}
     for seed in exp.budget.seeds:

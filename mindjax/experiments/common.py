@@ -91,16 +91,22 @@ BUDGETS = {
 }
 
 
-def budget(name: str, seeds: Optional[Sequence[int]] = None) -> Budget:
-    """The budget `name`, with its navigator seeds replaced by `seeds` when given (--seeds)."""
+def budget(name: str, seeds: Optional[Sequence[int]] = None, limit: Optional[int] = None) -> Budget:
+    """The budget `name`, with its navigator seeds replaced by `seeds` (--seeds) and its evaluation
+    by `limit` test questions evenly spaced over the split (--limit), when given."""
     if name not in BUDGETS:
         raise ValueError(f"--budget: must be one of {list(BUDGETS)} (got {name!r})")
-    if seeds is None:
-        return BUDGETS[name]
-    seeds = tuple(seeds)
-    if not seeds or len(set(seeds)) != len(seeds) or any(not isinstance(s, int) or s < 0 for s in seeds):
-        raise ValueError(f"--seeds: must be distinct non-negative integers (got {list(seeds)})")
-    return dataclasses.replace(BUDGETS[name], seeds=seeds)
+    b = BUDGETS[name]
+    if seeds is not None:
+        seeds = tuple(seeds)
+        if not seeds or len(set(seeds)) != len(seeds) or any(not isinstance(s, int) or s < 0 for s in seeds):
+            raise ValueError(f"--seeds: must be distinct non-negative integers (got {list(seeds)})")
+        b = dataclasses.replace(b, seeds=seeds)
+    if limit is not None:
+        if not isinstance(limit, int) or limit <= 0:
+            raise ValueError(f"--limit: must be a positive number of test questions (got {limit!r})")
+        b = dataclasses.replace(b, eval_limit=limit)
+    return b
 
 
 class Experiment:
@@ -378,6 +384,8 @@ def cli(description: str, argv=None):
                          "OUT/pretrain) instead of pretraining; RUN is only read")
     ap.add_argument("--seeds", type=int, nargs="+", default=None, metavar="SEED",
                     help="navigator seeds (default: the budget's; a verdict between close rows needs more, e.g. 0 1 2 3 4)")
+    ap.add_argument("--limit", type=int, default=None, metavar="N",
+                    help="evaluate N test questions evenly spaced over the split (default: the budget's)")
     ap.add_argument("--workers", type=int, default=2, help="processes for dataset generation")
     ap.add_argument("--quiet", action="store_true")
     return ap.parse_args(argv)
@@ -390,7 +398,8 @@ def main(name: str, run, description: str, argv=None) -> dict:
 
     args = cli(description, argv)
     out = args.out or fresh_run_dir(os.path.join("runs", f"{name}-{args.budget}"), explicit=False)
-    res = run(out, args.budget, args.data, args.quiet, args.workers, pretrain=args.pretrain, seeds=args.seeds)
+    res = run(out, args.budget, args.data, args.quiet, args.workers, pretrain=args.pretrain, seeds=args.seeds,
+              limit=args.limit)
     out = os.path.abspath(out)
     print(json.dumps({"out": out, "report": os.path.join(out, "report.md"),
                       "claims": [[c["claim"], c["verdict"]] for c in res["claims"]]}, indent=1))

@@ -18,11 +18,11 @@ METHODS = {"PACMAN (BC+A2C)": "pacman", "MIND (BC+A2C)": "mind"}
 METRICS = ("accuracy", "d_delta", "success", "d_T")
 
 
-def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None, seeds=None) -> dict:
+def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None, seeds=None, limit=None) -> dict:
     from mindjax.train.runs import RunDir
     from mindjax.viz import plot_fewshot, plot_learning_curves
 
-    exp = Experiment(out, budget(budget_name, seeds), data, quiet, workers, pretrain)
+    exp = Experiment(out, budget(budget_name, seeds, limit), data, quiet, workers, pretrain)
     exp.pretrain()
     available = len(exp.ds["val"])
     sizes = [n for n in exp.budget.fewshot_sizes if n <= available]

@@ -95,11 +95,11 @@ def _claims(rows: dict, random_rows: dict) -> list:
     return claims
 
 
-def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None, seeds=None) -> dict:
+def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None, seeds=None, limit=None) -> dict:
     if pretrain:
         raise ValueError("--pretrain: the levers experiment pretrains its own three PACMAN runs (RGB, depth, "
                          "off-target answerer); it cannot share another experiment's")
-    exp = Experiment(out, budget(budget_name, seeds), data, quiet, workers)
+    exp = Experiment(out, budget(budget_name, seeds, limit), data, quiet, workers)
     _pretrain(exp)
     for seed in exp.budget.seeds:
         for prefix, variant, stages, source, extra in NAVIGATORS.values():

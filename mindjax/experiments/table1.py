@@ -86,8 +86,8 @@ def _claims(rows: dict, random_rows: dict) -> list:
     return claims
 
 
-def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None, seeds=None) -> dict:
-    exp = Experiment(out, budget(budget_name, seeds), data, quiet, workers, pretrain)
+def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, pretrain=None, seeds=None, limit=None) -> dict:
+    exp = Experiment(out, budget(budget_name, seeds, limit), data, quiet, workers, pretrain)
     exp.pretrain()
     for seed in exp.budget.seeds:  # train every navigator first: evaluation then runs its programs back to back
         exp.train(f"blindfold-s{seed}", "blindfold", ("qa", "bc"), seed)
