@@ -13,7 +13,7 @@ from mindjax.models.baselines import PACMAN, Blindfold, blindfold_config, pacman
 from mindjax.models.imagery import ImageryConfig, ImageryModel, Mixture, log_prob, mixture_from_raw, sample
 from mindjax.models.navigator import Navigator, NavigatorConfig, PolicyCarry, PolicyOutput
 from mindjax.models.perception import (
-    NUM_SEMANTIC_CLASSES, SEMANTIC_CLASSES, PerceptionCNN, PerceptionConfig, box_classes, semantic_labels,
+    NUM_SEMANTIC_CLASSES, SEMANTIC_CLASSES, PerceptionCNN, PerceptionConfig, box_classes, observation, semantic_labels,
 )
 from mindjax.models.qa import QAConfig, QAModel, with_mental_image
 from mindjax.models.question import QuestionConfig, QuestionEncoder
@@ -22,7 +22,8 @@ from mindjax.models.vae import VAE, VAEConfig, gaussian_sample, kl_divergence
 __all__ = [
     "VAE", "VAEConfig", "kl_divergence", "gaussian_sample",
     "ImageryModel", "ImageryConfig", "Mixture", "log_prob", "sample", "mixture_from_raw",
-    "PerceptionCNN", "PerceptionConfig", "SEMANTIC_CLASSES", "NUM_SEMANTIC_CLASSES", "box_classes", "semantic_labels",
+    "PerceptionCNN", "PerceptionConfig", "SEMANTIC_CLASSES", "NUM_SEMANTIC_CLASSES", "box_classes", "observation",
+    "semantic_labels",
     "QuestionEncoder", "QuestionConfig",
     "Navigator", "NavigatorConfig", "PolicyCarry", "PolicyOutput",
     "QAModel", "QAConfig", "with_mental_image",

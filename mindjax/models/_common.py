@@ -33,11 +33,16 @@ def check_finite(where: str, **arrays) -> None:
                              f"of {a.size}; shape {a.shape}")
 
 
-def check_image(where: str, frames, size: int, config_name: str) -> None:
-    """Static shape check of a frame batch: (..., size, size, 3)."""
-    if frames.ndim < 3 or tuple(frames.shape[-3:]) != (size, size, 3):
-        raise ValueError(f"{where}: frames must have shape (..., {size}, {size}, 3) to match "
-                         f"{config_name}.image_size={size} (got shape {tuple(frames.shape)})")
+def check_image(where: str, frames, size: int, config_name: str, channels: int = 3,
+                channels_field: str | None = None) -> None:
+    """Static shape check of a frame batch: (..., size, size, channels); `channels_field` names the
+    config field that sets the channels (e.g. "depth_input=True"), for the message."""
+    if frames.ndim < 3 or tuple(frames.shape[-3:]) != (size, size, channels):
+        why = f"{config_name}.image_size={size}"
+        if channels_field is not None:
+            why += f" and {config_name}.{channels_field} ({channels} channels)"
+        raise ValueError(f"{where}: frames must have shape (..., {size}, {size}, {channels}) to match "
+                         f"{why} (got shape {tuple(frames.shape)})")
 
 
 def check_last_dim(where: str, name: str, x, dim: int, field: str) -> None:

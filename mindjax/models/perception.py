@@ -11,6 +11,12 @@ semantic class of every pixel — each a stack of 4 stride-2 transposed convolut
 by default, `upsample="transpose"` for `nn.ConvTranspose`; see mindjax.models.vae). The camera
 gives depth and segmentation for free (`mindjax.sim.camera.Frame`).
 
+Input: the RGB frame (3 channels, the paper's), or with `PerceptionConfig.depth_input` the RGB
+frame plus the camera's depth as a 4th channel, depth / depth_scale clipped to [0, 1]. `observation`
+is the one function that builds it from a frame's rgb and depth; the agent (`Agent.view`), the
+pretraining loss and every stage that encodes frames go through it. The reconstruction targets are
+the same either way (rgb, depth, semantics).
+
 Semantic classes (`SEMANTIC_CLASSES`, per pixel), EmbodiedQA's per-object-class segmentation:
 
     0 void          the ray leaves the house (segmentation SEG_VOID = -3), or a padding box
@@ -84,6 +90,7 @@ class PerceptionConfig:
     rgb_weight: float = 1.0
     depth_weight: float = 1.0
     semantic_weight: float = 1.0
+    depth_input: bool = False  # the CNN reads depth / depth_scale as a 4th input channel (`observation`)
 
     def __post_init__(self):
         checks.positive_int(self, "image_size", "kernel", "num_classes")
@@ -92,10 +99,16 @@ class PerceptionConfig:
             checks.bad(self, "image_size", "must be a multiple of 16 (4 stride-2 convolutions)")
         checks.number(self, "depth_scale")
         checks.one_of(self, "upsample", C.UPSAMPLE_MODES)
+        checks.boolean(self, "depth_input")
         for f in ("rgb_weight", "depth_weight", "semantic_weight"):
             v = getattr(self, f)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or v < 0:
                 checks.bad(self, f, "must be a number >= 0")
+
+    @property
+    def input_channels(self) -> int:
+        """Channels of the CNN's input: RGB, and depth with `depth_input`."""
+        return 4 if self.depth_input else 3
 
     @property
     def feature_positions(self) -> int:
@@ -110,6 +123,17 @@ class PerceptionConfig:
     def feature_dim(self) -> int:
         """Length of the flattened feature map the downstream models read."""
         return self.feature_positions * self.feature_channels
+
+
+def observation(rgb, depth, config: PerceptionConfig):
+    """What the CNN reads of a frame: rgb (..., S, S, 3) in [0, 1] and, with `config.depth_input`,
+    depth (..., S, S) metres as a 4th channel, depth / depth_scale clipped to [0, 1] (the scale of
+    the other channels; beyond depth_scale the agent sees "far") -> (..., S, S, input_channels)."""
+    rgb = jnp.asarray(rgb, jnp.float32)
+    if not config.depth_input:
+        return rgb
+    d = jnp.clip(jnp.asarray(depth, jnp.float32) / config.depth_scale, 0.0, 1.0)
+    return jnp.concatenate([rgb, d[..., None]], axis=-1)
 
 
 class _Decoder(nn.Module):
@@ -171,27 +195,34 @@ class PerceptionCNN(C.PureModel):
         return _PerceptionModule(self.config)
 
     def _init_params(self, key):
-        s = self.config.image_size
-        return self.module.init(key, jnp.zeros((1, s, s, 3), jnp.float32))["params"]
+        c = self.config
+        return self.module.init(key, jnp.zeros((1, c.image_size, c.image_size, c.input_channels), jnp.float32))["params"]
 
-    def features(self, params, frames):
-        """frames (..., S, S, 3) in [0, 1] -> the flattened encoder map (..., feature_dim) float32
-        (`feature_positions` cells of `feature_channels`, row-major)."""
-        C.check_image("PerceptionCNN.features", frames, self.config.image_size, "PerceptionConfig")
-        return self.module.apply({"params": params}, jnp.asarray(frames, jnp.float32), method=_PerceptionModule.features)
+    def _check(self, where, obs):
+        C.check_image(where, obs, self.config.image_size, "PerceptionConfig", channels=self.config.input_channels,
+                      channels_field=f"depth_input={self.config.depth_input}")
 
-    def predict(self, params, frames):
-        """{"features", "rgb" (..., S, S, 3), "depth" (..., S, S) metres, "semantic_logits" (..., S, S, K)}."""
-        C.check_image("PerceptionCNN.predict", frames, self.config.image_size, "PerceptionConfig")
-        out = self.module.apply({"params": params}, jnp.asarray(frames, jnp.float32), method=_PerceptionModule.predict)
+    def features(self, params, obs):
+        """obs (..., S, S, input_channels), as `observation` builds it -> the flattened encoder map
+        (..., feature_dim) float32 (`feature_positions` cells of `feature_channels`, row-major)."""
+        self._check("PerceptionCNN.features", obs)
+        return self.module.apply({"params": params}, jnp.asarray(obs, jnp.float32), method=_PerceptionModule.features)
+
+    def predict(self, params, obs):
+        """{"features", "rgb" (..., S, S, 3), "depth" (..., S, S) metres, "semantic_logits" (..., S, S, K)}
+        of obs (..., S, S, input_channels) (`observation`)."""
+        self._check("PerceptionCNN.predict", obs)
+        out = self.module.apply({"params": params}, jnp.asarray(obs, jnp.float32), method=_PerceptionModule.predict)
         return {**out, "depth": out["depth"] * self.config.depth_scale}
 
     def loss(self, params, frames, depth, labels):
-        """(total, {"rgb", "depth", "semantic"}) for frames (..., S, S, 3), depth (..., S, S) metres and
-        semantic class ids (..., S, S) (`semantic_labels`)."""
+        """(total, {"rgb", "depth", "semantic"}) for frames (..., S, S, 3) RGB, depth (..., S, S) metres and
+        semantic class ids (..., S, S) (`semantic_labels`): the CNN reads `observation` of them and
+        reconstructs all three."""
         c = self.config
         C.check_image("PerceptionCNN.loss", frames, c.image_size, "PerceptionConfig")
-        out = self.module.apply({"params": params}, jnp.asarray(frames, jnp.float32), method=_PerceptionModule.predict)
+        obs = observation(frames, depth, c)
+        out = self.module.apply({"params": params}, obs, method=_PerceptionModule.predict)
         rgb = jnp.mean(jnp.sum((out["rgb"] - frames) ** 2, axis=-1))
         dep = jnp.mean((out["depth"] - jnp.asarray(depth, jnp.float32) / c.depth_scale) ** 2)
         logp = jax.nn.log_softmax(out["semantic_logits"], axis=-1)
