@@ -81,7 +81,7 @@ def stream_episodes(agent: Agent, env: EQAEnv, params, key, episodes: EpisodeSpe
         live = slot < N
         ep = take(slot)
         action = None if which is None else scripted_actions(which, ep, st.info["steps"], k_drv)
-        ac, act = agent.act(params, k_act, ac, st.obs.rgb, q_all[jnp.clip(slot, 0, N - 1)], greedy=True,
+        ac, act = agent.act(params, k_act, ac, agent.view(st.obs), q_all[jnp.clip(slot, 0, N - 1)], greedy=True,
                             action=action)
         moved = jax.vmap(env.transition)(st, act.action)
         xy = moved.pose[:, :2]

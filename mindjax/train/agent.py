@@ -4,7 +4,7 @@
     agent = Agent(cfg)
     params = agent.init(key)                         # {"perception", "vae", "imagery", "question", "navigator", "qa"}
     carry = agent.initial_carry((B,))
-    carry, out = agent.act(params, key, carry, rgb, q_enc)   # one primitive action per env step
+    carry, out = agent.act(params, key, carry, agent.view(frame), q_enc)   # one primitive action per env step
     logits = agent.answer(params, carry, tokens, token_mask)
 
 Variants share this one code path:
@@ -12,8 +12,12 @@ Variants share this one code path:
   mind       the planner reads the imagery model's hidden state h_t; mental images and r_m available
   blindfold  question only: the navigator and the answerer see no frames (image features are zero)
 
-At each primitive step the agent encodes the frame (perception features, and in MIND mode the
-VAE code m_t), takes a policy step (planner/controller), then steps the imagery model with
+What the agent sees of a camera frame is `Agent.view(frame)`: its RGB image, plus depth as a 4th
+channel when `perception.depth_input` is set (`mindjax.models.perception.observation`). Perception
+reads the whole view; the VAE reads its RGB channels only (MIND's mental images are RGB).
+
+At each primitive step the agent encodes the view (perception features, and in MIND mode the
+VAE code m_t of its RGB), takes a policy step (planner/controller), then steps the imagery model with
 (m_t, a_t): its mixture over the future code is the imagined consequence of the chosen action,
 whose mean, decoded by the VAE, is the mental image M_t. The planner at step t reads h_t, the
 imagery state before (m_t, a_t). With `imagery.stepping="planner"` (the paper's) the imagery state
@@ -42,6 +46,7 @@ from mindjax.models import (
     QAModel, QuestionConfig, QuestionEncoder, VAEConfig, with_mental_image,
 )
 from mindjax.models import imagery as imagery_lib
+from mindjax.models import perception as perception_lib
 from mindjax.models._common import where_tree
 from mindjax.models.navigator import PolicyCarry, PolicyOutput, expert_planner_steps
 
@@ -172,19 +177,26 @@ class Agent:
         return {n: self.model(n).init(jax.random.fold_in(key, MODEL_NAMES.index(n))) for n in names}
 
     # ------------------------------------------------------------------ per frame
-    def features(self, params, rgb):
-        """Perception features (..., F) of frames (..., S, S, 3); zeros for the blindfold agent."""
+    def view(self, frame):
+        """What the agent sees of a camera Frame (fields (..., S, S, ...)): (..., S, S, C), its RGB and,
+        with `perception.depth_input`, its depth (`perception.observation`). Every caller that hands
+        a rendered frame to `features`, `code` or `act` builds it here."""
+        return perception_lib.observation(frame.rgb, frame.depth, self.config.perception)
+
+    def features(self, params, view):
+        """Perception features (..., F) of views (..., S, S, C) (`view`); zeros for the blindfold agent."""
         if self.config.variant == "blindfold":
-            return self.blind_features(rgb.shape[:-3])
-        return self.perception.features(params["perception"], rgb)
+            return self.blind_features(view.shape[:-3])
+        return self.perception.features(params["perception"], view)
 
     def blind_features(self, lead_shape) -> jax.Array:
         """What the blindfold agent sees of any frame: zero features (*lead_shape, F)."""
         return jnp.zeros(tuple(lead_shape) + (self.config.perception.feature_dim,), jnp.float32)
 
-    def code(self, params, rgb):
-        """The mental representation m_t: the VAE posterior mean (..., D)."""
-        return self.vae.encode(params["vae"], rgb)[0]
+    def code(self, params, view):
+        """The mental representation m_t: the VAE posterior mean (..., D) of views (..., S, S, C) or RGB
+        frames (..., S, S, 3): the VAE reads the first three channels, the RGB, of either."""
+        return self.vae.encode(params["vae"], view[..., :3])[0]
 
     def encode_question(self, params, tokens, token_mask):
         return self.question.encode(params["question"], tokens, token_mask)
@@ -197,17 +209,18 @@ class Agent:
                           frames=jnp.zeros(b + (c.qa.num_frames, c.perception.feature_dim), jnp.float32),
                           frame_mask=jnp.zeros(b + (c.qa.num_frames,), bool))
 
-    def act(self, params, key, carry: AgentCarry, rgb, question_enc, greedy: bool = False,
+    def act(self, params, key, carry: AgentCarry, view, question_enc, greedy: bool = False,
             action: Optional[jax.Array] = None) -> tuple[AgentCarry, AgentStep]:
-        """One primitive step from the frame rgb (..., S, S, 3). `action` (...,) teacher-forces
-        the policy (an expert or scripted navigator driving the same agent: see `Navigator.policy_step`)."""
+        """One primitive step from the view (..., S, S, C) of this step's frame (`view`). `action` (...,)
+        teacher-forces the policy (an expert or scripted navigator driving the same agent: see
+        `Navigator.policy_step`)."""
         c = self.config
-        feats = self.features(params, rgb)
+        feats = self.features(params, view)
         frames, fmask = _push(carry.frames, carry.frame_mask, feats)
         lead = feats.shape[:-1]
         if c.uses_mind:
             mind = self.imagery.hidden(carry.imagery)
-            code = self.code(params, rgb)
+            code = self.code(params, view)
         else:
             mind = jnp.zeros(lead + (c.imagery.hidden,), jnp.float32)
             code = jnp.zeros(lead + (c.imagery.latent_dim,), jnp.float32)
@@ -234,8 +247,12 @@ class Agent:
 
     def answer_with_mental_image(self, params, frames, frame_mask, imagined, tokens, token_mask):
         """QA logits for the last 4 of the buffer's frames (..., num_frames, F) plus the mental
-        image of `imagined` (..., D): the r_m input (`mindjax.train.episodes.rollout_planned_rewards`)."""
-        feat = self.perception.features(params["perception"], self.mental_image(params, imagined))
+        image of `imagined` (..., D): the r_m input (`mindjax.train.episodes.rollout_planned_rewards`).
+        A mental image is RGB only: a depth-input perception reads it with depth 0, the camera's
+        "no hit", as nothing is known of its depth."""
+        image = self.mental_image(params, imagined)
+        view = perception_lib.observation(image, jnp.zeros(image.shape[:-1], jnp.float32), self.config.perception)
+        feat = self.perception.features(params["perception"], view)
         frames, mask = with_mental_image(frames, frame_mask, feat)
         return self.qa.answer(params["qa"], frames, mask, tokens, token_mask)
 

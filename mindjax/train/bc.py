@@ -197,12 +197,12 @@ def loss(ctx, params, extra, data, key):
     return planner_ce + controller_ce, terms, metrics
 
 
-def frozen_frames(ctx, params, rgb):
+def frozen_frames(ctx, params, view):
     """What the navigator reads of a frame: the perception features and, for MIND, the VAE code."""
     agent = ctx.agent
-    out = {"feats": agent.features(params, rgb)}
+    out = {"feats": agent.features(params, view)}
     if agent.config.uses_mind:
-        out["codes"] = agent.code(params, rgb)
+        out["codes"] = agent.code(params, view)
     return out
 
 

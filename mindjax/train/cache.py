@@ -7,9 +7,10 @@ perception CNN; bc: every pose of the path through perception and, for MIND, the
 every pose through the VAE) declares two functions on its `Stage`:
 
     cache_poses(ctx, n_actions (Q,) numpy) -> (Q, K) int   the pose indices it reads (-1: none)
-    frozen_frames(ctx, params, rgb (..., S, S, 3)) -> pytree of (..., ...) per-frame outputs
+    frozen_frames(ctx, params, view (..., S, S, C)) -> pytree of (..., ...) per-frame outputs
 
-`build_cache` renders each needed pose once (in fixed chunks of poses, one compilation), runs
+(`view` is what the agent sees of the frame, `Agent.view`: RGB, and depth with
+`perception.depth_input`.) `build_cache` renders each needed pose once (in fixed chunks of poses, one compilation), runs
 `frozen_frames` on it and keeps the outputs compactly, one row per pose; `BatchSampler` then hands a
 batch its questions' rows as `batch.cache` = {leaf: (B, K, ...)} (zeros where the index is -1),
 and `prepare` reads them instead of rendering and encoding again. The update is the same function
@@ -54,8 +55,8 @@ FORMAT = 1  # version of the on-disk layout (bumped when it, or what a row holds
 @functools.lru_cache(maxsize=16)
 def _jitted(stage, ctx):
     def frames(frozen, scene, poses):
-        rgb = jax.vmap(lambda s, p: render(s, p, ctx.camera))(scene, poses).rgb
-        return stage.frozen_frames(ctx, frozen, rgb)
+        frame = jax.vmap(lambda s, p: render(s, p, ctx.camera))(scene, poses)
+        return stage.frozen_frames(ctx, frozen, ctx.agent.view(frame))
 
     return jax.jit(frames)
 

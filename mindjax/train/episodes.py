@@ -144,7 +144,7 @@ def run_episodes(agent: Agent, env: EQAEnv, params: dict, key, episodes: Episode
         k_act, k_drv = jax.random.split(k)
         active = ~st.done
         action = None if scripted is None else scripted_actions(scripted, episodes, st.info["steps"], k_drv, p_stop)
-        ac, out = agent.act(params, k_act, ac, st.obs.rgb, q, greedy=greedy, action=action)
+        ac, out = agent.act(params, k_act, ac, agent.view(st.obs), q, greedy=greedy, action=action)
         nxt = jax.vmap(env.step)(st, out.action)
         done = nxt.done & active
         # r_p: the geodesic progress of this step (the env's reward), 0 once the episode has ended

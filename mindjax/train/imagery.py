@@ -85,8 +85,8 @@ def prepare(ctx, params, extra, batch, key):
     return Data(ms=codes[:W], actions=actions[:W], targets=targets, mask=mask, steps=steps[:W])
 
 
-def frozen_frames(ctx, params, rgb):
-    return {"codes": ctx.agent.code(params, rgb)}
+def frozen_frames(ctx, params, view):
+    return {"codes": ctx.agent.code(params, view)}
 
 
 def loss(ctx, params, extra, data, key):

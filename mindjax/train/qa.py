@@ -56,8 +56,8 @@ def cache_poses(ctx, n):
     return last_poses(n, ctx.agent.config.qa.num_frames)
 
 
-def frozen_frames(ctx, params, rgb):
-    return {"feats": ctx.agent.features(params, rgb)}
+def frozen_frames(ctx, params, view):
+    return {"feats": ctx.agent.features(params, view)}
 
 
 def prepare(ctx, params, extra, batch, key):
@@ -68,7 +68,7 @@ def prepare(ctx, params, extra, batch, key):
         feats = batch.cache["feats"]
     else:
         poses = jnp.take_along_axis(q.poses, jnp.clip(idx, 0)[..., None], axis=1)
-        feats = frozen_frames(ctx, params, render_poses(q.scene, poses, ctx.camera).rgb)["feats"]
+        feats = frozen_frames(ctx, params, ctx.agent.view(render_poses(q.scene, poses, ctx.camera)))["feats"]
     return Data(feats=feats, mask=idx >= 0, tokens=q.tokens, token_mask=q.token_mask, answer=q.answer, valid=q.valid)
 
 

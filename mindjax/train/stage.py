@@ -194,7 +194,8 @@ class Stage:
     validate: Optional[str] = None
     # what prepare reads through frozen models at fixed expert poses, computed once per split before
     # training and handed to prepare as batch.cache (mindjax.train.cache): the pose indices of each
-    # question, (ctx, n_actions (Q,)) -> (Q, K) (-1: none), and the per-frame outputs, (ctx, params, rgb)
+    # question, (ctx, n_actions (Q,)) -> (Q, K) (-1: none), and the per-frame outputs, (ctx, params, view)
+    # of the agent's views of the frames (`Agent.view`)
     cache_poses: Optional[Callable] = None
     frozen_frames: Optional[Callable] = None
     cache_reads: Optional[tuple[str, ...]] = None  # the frozen models frozen_frames reads (None: all it is handed)
@@ -318,7 +319,8 @@ def frames_at(ctx, stage: "Stage", params, batch: StageBatch, start, length: int
     if batch.cache is not None:
         return jax.tree.map(lambda x: gather_steps(x, start, length), batch.cache)
     q = batch.questions
-    return stage.frozen_frames(ctx, params, render_poses(q.scene, gather_steps(q.poses, start, length), ctx.camera).rgb)
+    frame = render_poses(q.scene, gather_steps(q.poses, start, length), ctx.camera)
+    return stage.frozen_frames(ctx, params, ctx.agent.view(frame))
 
 
 def gather_steps(x, start, length: int):
