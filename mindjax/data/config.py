@@ -83,8 +83,8 @@ PRESETS = {
     # tests and the quickstart: the smallest preset, generated in minutes on two cores (docs/log.md)
     "tiny": DataConfig(preset="tiny", n_houses=30, max_per_type=5),
     "small": DataConfig(preset="small", n_houses=200, max_per_type=8),
-    # three times small's houses to learn navigation from, generated in well under 20 minutes on
-    # two cores (docs/log.md)
+    # three times small's houses to learn navigation from: about 1,500 CPU-seconds to generate,
+    # some 13 minutes on two idle cores (docs/log.md)
     "medium": DataConfig(preset="medium", n_houses=600, max_per_type=8),
     # EQA v1's size: ~770 houses, ~9,000 questions (about 7,129 / 853 / 905)
     "paper": DataConfig(preset="paper", n_houses=770, max_per_type=0, split_fractions=(0.79, 0.1, 0.11),
