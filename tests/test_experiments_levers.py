@@ -11,6 +11,7 @@ import pytest
 
 from mindjax.eval.intervals import VERDICTS, verdict
 from mindjax.experiments import levers
+from test_experiments import _trained_state as _trained
 
 pytestmark = pytest.mark.xdist_group("smoke-runs")
 
@@ -18,16 +19,6 @@ pytestmark = pytest.mark.xdist_group("smoke-runs")
 def _config(out, run):
     with open(os.path.join(out, run, "config.json")) as f:
         return json.load(f)
-
-
-def _trained(out):
-    got = {}
-    for root, _, files in os.walk(out):
-        for f in files:
-            if f in ("summary.json", "metrics.jsonl"):
-                with open(os.path.join(root, f), "rb") as fh:
-                    got[os.path.relpath(os.path.join(root, f), out)] = fh.read()
-    return got
 
 
 def test_levers_smoke(tiny, tmp_path):
