@@ -73,15 +73,21 @@ def clearance_field(scene: SceneArrays) -> jax.Array:
     return jnp.min(jnp.where(reaches[None, None], d, 1e3), axis=-1).astype(jnp.float32)
 
 
-def _clearance_at(clear, origin, cell, xy):
-    """Bilinear read of the clearance field at points xy (..., 2)."""
-    n, m = clear.shape
+def _bilinear_cell(shape, origin, cell, xy):
+    """The lower corner (i, j) of the 2 x 2 block of a (n, m) field's cells around points xy
+    (..., 2) and the fractions (fx, fy) of the way across it: a bilinear read's indices and weights."""
+    n, m = shape
     u = (xy - origin) / cell - 0.5
     i0 = jnp.floor(u).astype(jnp.int32)
     f = u - i0
     i = jnp.clip(i0[..., 0], 0, n - 2)
     j = jnp.clip(i0[..., 1], 0, m - 2)
-    fx, fy = jnp.clip(f[..., 0], 0, 1), jnp.clip(f[..., 1], 0, 1)
+    return i, j, jnp.clip(f[..., 0], 0, 1), jnp.clip(f[..., 1], 0, 1)
+
+
+def _clearance_at(clear, origin, cell, xy):
+    """Bilinear read of the clearance field at points xy (..., 2)."""
+    i, j, fx, fy = _bilinear_cell(clear.shape, origin, cell, xy)
     return ((1 - fx) * (1 - fy) * clear[i, j] + fx * (1 - fy) * clear[i + 1, j]
             + (1 - fx) * fy * clear[i, j + 1] + fx * fy * clear[i + 1, j + 1])
 
@@ -94,13 +100,7 @@ def _clearance_quads(clear):
 def _clearance_at_quads(quads, origin, cell, xy):
     """`_clearance_at` from `_clearance_quads(clear)`: the same arithmetic on the same four values,
     read by one gather (a quarter of the index arithmetic; the searches read it twice a pose)."""
-    n, m = quads.shape[0] + 1, quads.shape[1] + 1
-    u = (xy - origin) / cell - 0.5
-    i0 = jnp.floor(u).astype(jnp.int32)
-    f = u - i0
-    i = jnp.clip(i0[..., 0], 0, n - 2)
-    j = jnp.clip(i0[..., 1], 0, m - 2)
-    fx, fy = jnp.clip(f[..., 0], 0, 1), jnp.clip(f[..., 1], 0, 1)
+    i, j, fx, fy = _bilinear_cell((quads.shape[0] + 1, quads.shape[1] + 1), origin, cell, xy)
     q = quads[i, j]
     return ((1 - fx) * (1 - fy) * q[..., 0] + fx * (1 - fy) * q[..., 1]
             + (1 - fx) * fy * q[..., 2] + fx * fy * q[..., 3])
