@@ -146,3 +146,26 @@ def test_dagger_reads_the_cache_bc_built_in_the_process(tiny, mind_run):
     finally:
         cache_lib._build = real
         cache_lib._BUILT.clear()
+
+
+def test_navigators_that_differ_only_in_their_own_config_share_one_cache(qa_parts, tmp_path):
+    """No frame function reads the navigator's config or its question encoder's: a navigator with
+    another planner size or auxiliary heads reads the cache (in memory and on disk) that another
+    built; a change in what the frames are a function of (the answerer's frame count) builds anew."""
+    import dataclasses
+
+    stage, ctx, frozen, data = qa_parts
+    cfg = ctx.agent.config
+    builds = []
+    first = _build(qa_parts, tmp_path, builds)
+    nav = dataclasses.replace(cfg.navigator, hidden=cfg.navigator.hidden + cfg.imagery.hidden, aux_heads=("progress",))
+    other_nav = dataclasses.replace(ctx, agent=Agent(dataclasses.replace(cfg, navigator=nav)))
+    assert cache_lib.disk_key(stage, other_nav, data, "sha") == cache_lib.disk_key(stage, ctx, data, "sha")
+    assert cache_lib.build_cache(stage, other_nav, frozen, data) is first  # the process's memory
+    _same(first, _build((stage, other_nav, frozen, data), tmp_path, builds))  # the file
+    assert len(builds) == 1 and len(os.listdir(tmp_path)) == 1
+    qa = dataclasses.replace(cfg.qa, num_frames=cfg.qa.num_frames - 1)
+    other_qa = dataclasses.replace(ctx, agent=Agent(dataclasses.replace(cfg, qa=qa)))
+    assert cache_lib.disk_key(stage, other_qa, data, "sha") != cache_lib.disk_key(stage, ctx, data, "sha")
+    assert cache_lib.build_cache(stage, other_qa, frozen, data) is not first
+    cache_lib._BUILT.clear()

@@ -17,7 +17,8 @@ and `prepare` reads them instead of rendering and encoding again. The update is 
 of the same numbers either way (a test checks that the trained parameters agree to float
 tolerance); `StageConfig.cache=False` turns it off. The cache lives in memory, keyed by what its
 rows are a function of: the pose choice and frame function (`cache_poses`, `frozen_frames`; dagger
-shares bc's), the agent, camera, split, questions, the dataset's manifest hash and the hash of the
+shares bc's), the agent's config but its navigator and the navigator's question encoder (no frame
+function reads them, so navigators that differ only there share one cache), camera, split, questions, the dataset's manifest hash and the hash of the
 frozen parameters the frames read (`Stage.cache_reads`); a later stage of the process reuses it
 only under the same key.
 
@@ -85,11 +86,22 @@ class CacheFileError(ValueError):
     """A cache file that is refused: unreadable, damaged, or another key's."""
 
 
+# the agent's sub-configs no `frozen_frames` or `cache_poses` reads: a cache does not depend on them
+NOT_READ = ("navigator", "question")
+
+
+def frames_config(agent_config) -> dict:
+    """The part of an agent config (an AgentConfig) that a cache's rows depend on, as JSON."""
+    from mindjax.train.checkpoint import config_to_dict
+
+    return {k: v for k, v in config_to_dict(agent_config).items() if k not in NOT_READ}
+
+
 def disk_key(stage, ctx, data, frozen_sha: str) -> dict:
     """Everything a cache's numbers depend on, as JSON: the key its file must carry."""
     from mindjax.train.checkpoint import config_to_dict
 
-    return {"format": FORMAT, "stage": stage.name, "agent": config_to_dict(ctx.agent.config),
+    return {"format": FORMAT, "stage": stage.name, "agent": frames_config(ctx.agent.config),
             "camera": config_to_dict(ctx.camera), "path_length": int(ctx.path_length),
             "split": data.split_name, "dataset_fingerprint": data.dataset_fingerprint,
             "questions_sha256": _questions_sha(data), "frozen_params_sha256": frozen_sha}
@@ -160,7 +172,7 @@ def build_cache(stage, ctx, frozen: dict, data, progress: bool = False, director
     frozen_sha = params_sha256(jax.device_get({m: frozen[m] for m in reads}))
     # what the rows are a function of, not which stage asks: two stages with the same pose choice
     # and frame function (bc, then dagger, which trains on bc's segments too) share one cache
-    key = (stage.cache_poses, stage.frozen_frames, ctx.agent, ctx.camera, ctx.path_length, data.split_name,
+    key = (stage.cache_poses, stage.frozen_frames, json.dumps(frames_config(ctx.agent.config), sort_keys=True), ctx.camera, ctx.path_length, data.split_name,
            data.dataset_fingerprint, _questions_sha(data), frozen_sha)
     if key in _BUILT:
         return _BUILT[key]
