@@ -197,10 +197,14 @@ def cmd_eval(args) -> int:
         check_success_radius(args.success_radius)
     except ValueError as e:
         raise ValueError(f"--success-radius: {e}") from None
+    if args.zero_imagination and (args.imagery or args.driver != "agent"):
+        raise ValueError("--zero-imagination: the agent's own navigation only (--driver agent, without --imagery): "
+                         "no other driver or evaluation reads the planner's imagination")
     if args.imagery:  # the world model alone: no navigator or answerer needed
         agent, params, info = load_agent(args.run, models=("vae", "imagery"))
     else:
-        agent, params, info = load_agent(args.run, args.stage, need_navigator=args.driver == "agent")
+        agent, params, info = load_agent(args.run, args.stage, need_navigator=args.driver == "agent",
+                                         zero_imagination=args.zero_imagination)
     data = args.data or info["data"]
     if not data:
         raise ValueError(f"{args.run!r} does not record its dataset; pass --data DIR")
@@ -210,7 +214,7 @@ def cmd_eval(args) -> int:
                       batch_size=args.batch_size, seed=args.seed, driver=args.driver, progress=not args.quiet,
                       limit=args.limit, success_radius=args.success_radius, spawn_heading=args.spawn_heading)
     result.update(run=os.path.abspath(args.run), nav_stage=info["nav_stage"], variant=info["variant"],
-                  untrained=info["untrained"])
+                  untrained=info["untrained"], zero_imagination=agent.zero_imagination)
     paths = write_eval(args.run, result)
     print(json.dumps({"json": paths[0], "markdown": paths[1], "all": result["aggregate"]["all"],
                       "by_type": result["by_type"]["all"]}, sort_keys=True))
@@ -335,6 +339,9 @@ def main(argv=None) -> int:
     ev.add_argument("--spawn-heading", default="expert", choices=list(SPAWN_HEADINGS),
                     help="expert: the paper's (the spawn faces along the expert's way in); random: the same "
                          "positions, a uniform heading from --seed (default %(default)s)")
+    ev.add_argument("--zero-imagination", action="store_true",
+                    help="a MIND run's navigator with its imagination zeroed: the planner reads zeros instead of the "
+                         "imagery model's hidden state (the control for whether it uses what it imagines)")
     ev.add_argument("--quiet", action="store_true")
     ev.add_argument("--imagery", action="store_true",
                     help="the world model instead (mind): VAE reconstruction vs the mean frame, imagery vs copying "

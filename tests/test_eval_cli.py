@@ -79,6 +79,15 @@ def test_eval_cli_writes_json_and_markdown(tiny, mind_run, tmp_path, capsys):
         res = json.load(f)
     assert res["variant"] == "mind" and res["nav_stage"] == "bc" and res["max_actions"] == b.eval_max_actions
     assert "| T-10 |" in open(os.path.join(run, "eval", "test-bc-agent.md")).read()
+    # the same navigator with its imagination zeroed: its own file, recorded as such
+    assert main(args + ["--zero-imagination"]) == 0
+    with open(os.path.join(run, "eval", "test-bc-agent-zero-imagination.json")) as f:
+        zeroed = json.load(f)
+    assert zeroed["zero_imagination"] is True and res.get("zero_imagination") is False
+    assert [e["question"] for e in zeroed["episodes"]] == [e["question"] for e in res["episodes"]]
+    capsys.readouterr()
+    assert main(["eval", "--run", run, "--driver", "expert", "--zero-imagination"] + common) == 2  # no planner
+    assert "--zero-imagination" in capsys.readouterr().err
     assert main(["eval", "--run", str(tmp_path / "nope")]) == 2
 
 

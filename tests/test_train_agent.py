@@ -252,3 +252,22 @@ def test_planner_stepped_imagery_trains_on_the_next_planner_steps_code(tiny):
                 np.testing.assert_allclose(d.targets[t, j], codes[j, start + later[0]], atol=1e-4)
                 checked += 1
     assert checked >= 4
+
+
+def test_zeroed_imagination_feeds_the_planner_zeros_and_nothing_else_changes(mind_agent):
+    """`Agent(cfg, zero_imagination=True)`: the planner reads zeros where it reads h_t, so its logits
+    are those of the same navigator given zeros, while the imagery model and the VAE codes step on
+    as before; a PACMAN agent, which has no imagination, refuses the option by name."""
+    agent, params, q = mind_agent
+    zeroed = dataclasses.replace(agent, zero_imagination=True)
+    rgb = jax.random.uniform(jax.random.key(2), (T, B, 64, 64, 3))
+    forced = jax.random.randint(jax.random.key(4), (T, B), 0, 3)  # the same actions for both
+    on = jax.device_get(_act_scan(agent)(params, jax.random.key(3), rgb, q, forced))
+    off = jax.device_get(_act_scan(zeroed)(params, jax.random.key(3), rgb, q, forced))
+    assert np.abs(on["minds"][1:]).max() > 0 and np.abs(off["minds"]).max() == 0
+    np.testing.assert_array_equal(off["codes"], on["codes"])  # the world model still sees every frame
+    rep = agent.replay(params["navigator"], q, on["features"], np.zeros_like(on["minds"]), forced, on["planned"])
+    np.testing.assert_allclose(off["planner_logits"], rep.planner_logits, rtol=1e-5, atol=1e-5)
+    assert np.abs(off["planner_logits"][1:] - on["planner_logits"][1:]).max() > 1e-4
+    with pytest.raises(ValueError, match="zero_imagination.*'pacman'"):
+        Agent(AgentConfig.create("pacman", size="small", vocab_size=20, num_answers=7, max_len=6), zero_imagination=True)

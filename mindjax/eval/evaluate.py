@@ -221,7 +221,7 @@ _DRIVER_ONLY = ("navigator", "question", "vae", "imagery")
 
 
 def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = True,
-               models: tuple[str, ...] | None = None) -> tuple[Agent, dict, dict]:
+               models: tuple[str, ...] | None = None, zero_imagination: bool = False) -> tuple[Agent, dict, dict]:
     """(agent, params, info) of a run folder: every model the variant uses, each from the stage that
     trained it (in this run, or in the run it took pretrained models from). The navigator comes from
     `nav_stage`, or the last of a2c / reinforce / bc that finished. With `need_navigator=False` (a
@@ -229,7 +229,8 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
     agent's own navigation reads (navigator, question, vae, imagery) that no stage has trained are
     freshly initialised, and named in info["untrained"]. With `models`, only those are loaded, each
     from a finished stage (none freshly initialised; no navigation stage needed unless a navigator
-    model is named). info: {"nav_stage", "data", "variant", "untrained"}."""
+    model is named). `zero_imagination`: a MIND run's agent whose planner reads zeros for its
+    imagination (`Agent.zero_imagination`). info: {"nav_stage", "data", "variant", "untrained"}."""
     import json
     import os
 
@@ -268,7 +269,9 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
     elif set(models) - set(uses):
         raise ValueError(f"{run!r}: the run's variant {agent_cfg.variant!r} has no "
                          f"{' or '.join(repr(m) for m in models if m not in uses)} model (it uses {', '.join(uses)})")
-    agent = Agent(agent_cfg)
+    if zero_imagination and not agent_cfg.uses_mind:
+        raise ValueError(f"{run!r}: --zero-imagination needs a MIND run (this run's variant is {agent_cfg.variant!r})")
+    agent = Agent(agent_cfg, zero_imagination=zero_imagination)
     params, untrained = {}, []
     for m in models:
         producers = ((nav_stage,) if nav_stage else ()) if m in ("navigator", "question") else PRODUCERS[m]
@@ -302,15 +305,18 @@ def fresh_eval_paths(run: str, base: str) -> tuple[str, str]:
 
 
 def write_eval(run: str, result: dict) -> tuple[str, str]:
-    """Write `result` as RUN/eval/<split>-<nav stage>-<driver>[-N].json and .md (never overwriting)."""
+    """Write `result` as RUN/eval/<split>-<nav stage>-<driver>[-zero-imagination][-N].json and .md
+    (never overwriting)."""
     import json
 
     from mindjax.eval.metrics import by_type_markdown, to_markdown
 
-    jp, mp = fresh_eval_paths(run, f"{result['split']}-{result.get('nav_stage') or 'no-navigator'}-{result['driver']}")
+    zeroed = "-zero-imagination" if result.get("zero_imagination") else ""
+    jp, mp = fresh_eval_paths(run, f"{result['split']}-{result.get('nav_stage') or 'no-navigator'}-{result['driver']}{zeroed}")
     with open(jp, "w") as f:
         json.dump(result, f, indent=1, sort_keys=True)
-    title = f"# {result.get('variant', '')} {result.get('nav_stage', '')} on {result['split']} (driver {result['driver']}, max {result['max_actions']} actions)\n\n"
+    title = (f"# {result.get('variant', '')} {result.get('nav_stage', '')}{', imagination zeroed' if zeroed else ''} "
+             f"on {result['split']} (driver {result['driver']}, max {result['max_actions']} actions)\n\n")
     with open(mp, "w") as f:
         f.write(title + to_markdown(result["aggregate"]) + "\n")
         if "by_type" in result:

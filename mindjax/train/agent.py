@@ -26,6 +26,11 @@ controller's repeats leave h as it was; with "action" it moves on at every step 
 the code k actions on (mindjax.models.imagery). The last `QAConfig.num_frames` frame features are
 kept in a buffer for the answerer (only frames the agent itself saw).
 
+`Agent(cfg, zero_imagination=True)` is MIND with its imagination taken away at evaluation: the
+planner reads zeros where it reads h_t, everything else (the imagery model's steps, the mental
+images) as before. It is the control that tells whether a trained MIND navigator uses what it
+imagines (`mindjax eval --zero-imagination`).
+
 `replay` recomputes the navigator's outputs along a recorded (or expert) action sequence with
 gradients, by the same teacher-forced step that `act` takes when an `action` drives it:
 behaviour cloning and the actor-critic losses both use it.
@@ -157,6 +162,14 @@ def _push(buffer, mask, x):
 @dataclasses.dataclass(frozen=True)
 class Agent:
     config: AgentConfig = AgentConfig()
+    zero_imagination: bool = False  # MIND's planner reads zeros instead of h_t (an evaluation control)
+
+    def __post_init__(self):
+        if not isinstance(self.zero_imagination, bool):
+            raise ValueError(f"Agent.zero_imagination: must be a bool (got {self.zero_imagination!r})")
+        if self.zero_imagination and not self.config.uses_mind:
+            raise ValueError(f"Agent.zero_imagination: only a MIND agent has an imagination to zero "
+                             f"(this one's AgentConfig.variant is {self.config.variant!r})")
 
     def model(self, name: str):
         """The named model (one of MODEL_NAMES) over its config in `self.config`."""
@@ -220,6 +233,8 @@ class Agent:
         lead = feats.shape[:-1]
         if c.uses_mind:
             mind = self.imagery.hidden(carry.imagery)
+            if self.zero_imagination:
+                mind = jnp.zeros_like(mind)
             code = self.code(params, view)
         else:
             mind = jnp.zeros(lead + (c.imagery.hidden,), jnp.float32)
