@@ -12,7 +12,7 @@ import os
 import pytest
 
 from mindjax.eval.intervals import VERDICTS, verdict
-from mindjax.experiments import ablation, fewshot, table1
+from mindjax.experiments import ablation, fewshot, mind_vs_pacman, table1
 from mindjax.experiments.common import budget
 
 pytestmark = pytest.mark.xdist_group("smoke-runs")  # with tests/test_eval_cli.py
@@ -108,13 +108,35 @@ def _ablation_runs(out):
     assert any(r["r_p"] != 0.0 for r in full) and any(r["r_m"] != 0.0 for r in full)
 
 
-CHECK_RUNS = {table1: _table1_runs, ablation: _ablation_runs, fewshot: lambda out: None}
+def _mind_vs_pacman_runs(out):
+    """The control's PACMAN has MIND's planner and imagery state in its planner; the zeroed rows are
+    the same navigators as MIND's, evaluated with the planner reading zeros, and they act otherwise."""
+    mind, pacman, equal = (_config(out, f"{p}-s0")["agent"] for p in ("mind", "pacman", "pacman-equal"))
+    assert equal["navigator"]["hidden"] == mind["navigator"]["hidden"] + mind["imagery"]["hidden"]
+    assert pacman["navigator"]["hidden"] == mind["navigator"]["hidden"]
+    others = lambda nav: {k: v for k, v in nav.items() if k != "hidden"}  # noqa: E731
+    assert others(equal["navigator"]) == others(pacman["navigator"])
+    res = json.load(open(os.path.join(out, "results.json")))
+    eps = res["episodes"]["rows"]
+    for stage in ("BC", "BC+A2C"):
+        on, off = eps[f"MIND ({stage})"][0], eps[f"MIND ({stage}){mind_vs_pacman.ZEROED}"][0]
+        assert any(on[m] != off[m] for m in ("episode_length", "d_T", "d_min")), stage
+
+
+def _config(out, run):
+    with open(os.path.join(out, run, "config.json")) as f:
+        return json.load(f)
+
+
+CHECK_RUNS = {table1: _table1_runs, ablation: _ablation_runs, fewshot: lambda out: None,
+              mind_vs_pacman: _mind_vs_pacman_runs}
 
 
 @pytest.mark.parametrize("module, n_rows, pictures", [
     (table1, 11, ()),
     (ablation, 5, ("ablation.png",)),
     (fewshot, 0, ("fewshot_accuracy.png", "fewshot_d_delta.png", "learning_curves.png")),
+    (mind_vs_pacman, 10, ()),
 ])
 def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
     out = str(tmp_path / module.__name__.rsplit(".", 1)[1])
@@ -133,12 +155,13 @@ def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
         if c["difference"] is not None:
             assert c["difference"] == pytest.approx(c["a"]["mean"] - c["b"]["mean"])
             assert c["interval"][0] <= c["interval"][1]
-    fields = ("rows", "rows_random_heading") if module is table1 else ("rows",)
+    fields = ("rows", "rows_random_heading") if module in (table1, mind_vs_pacman) else ("rows",)
     if n_rows:
         for field in fields:
             assert len(saved[field]) == n_rows
             # two navigator seeds; the rows with nothing trained per seed (oracle, forward-only) once
-            assert all(len(aggs) == (1 if name in table1.ONE_EVALUATION else 2) for name, aggs in saved[field].items())
+            once = table1.ONE_EVALUATION if module is table1 else ("oracle navigation",)
+            assert all(len(aggs) == (1 if name in once else 2) for name, aggs in saved[field].items())
             assert all(len(saved["episodes"][field][name]) == len(aggs) for name, aggs in saved[field].items())
             for name, per in saved["intervals"][field].items():  # every row of every table: mean and interval
                 for lv, cells in per.items():

@@ -189,16 +189,18 @@ class Experiment:
         return self.train("pretrain", "mind", PRETRAIN_STAGES, seed=0, init_from=None)
 
     def evaluate(self, name: str, nav_stage: Optional[str] = None, driver: str = "agent", seed: int = 0,
-                 spawn_heading: str = "expert") -> dict:
+                 spawn_heading: str = "expert", zero_imagination: bool = False) -> dict:
         """{"aggregate", "episodes"} of a run's navigator on the test split (cached in the run's
         eval/ folder): the aggregates of `mindjax.eval.metrics.aggregate` and the per-episode values
         the intervals need (`compact_episodes`). `seed` draws the evaluation's randomness (the random
-        navigator, the random spawn headings), one per navigator seed."""
+        navigator, the random spawn headings), one per navigator seed. `zero_imagination`: a MIND
+        run's navigator with its imagination zeroed (`Agent.zero_imagination`)."""
         from mindjax.data.loader import Loader
         from mindjax.eval.evaluate import evaluate, evaluated_questions, load_agent, write_eval
         from mindjax.eval.metrics import DEFAULT_SUCCESS_RADIUS
 
-        tag = f"{nav_stage or 'last'}-{driver}" + ("" if spawn_heading == "expert" else f"-{spawn_heading}-heading")
+        tag = (f"{nav_stage or 'last'}-{driver}" + ("-zero-imagination" if zero_imagination else "")
+               + ("" if spawn_heading == "expert" else f"-{spawn_heading}-heading"))
         written = os.path.join(self.out, name)  # never into a --pretrain run: it is read only
         os.makedirs(written, exist_ok=True)
         cache = os.path.join(written, f"eval-{tag}.json")
@@ -212,11 +214,13 @@ class Experiment:
                 old = json.load(f)
             if all(old.get(k) == v for k, v in key.items()) and "episodes" in old:
                 return {"aggregate": old["aggregate"], "episodes": old["episodes"]}
-        agent, params, info = load_agent(self.run(name), nav_stage, need_navigator=driver == "agent")
+        agent, params, info = load_agent(self.run(name), nav_stage, need_navigator=driver == "agent",
+                                         zero_imagination=zero_imagination)
         res = evaluate(agent, params, self.ds, "test", max_actions=b.eval_max_actions, batch_size=b.eval_batch,
                        driver=driver, limit=b.eval_limit, seed=seed, spawn_heading=spawn_heading,
                        success_radius=DEFAULT_SUCCESS_RADIUS)
-        res.update(run=self.run(name), nav_stage=info["nav_stage"], variant=info["variant"])
+        res.update(run=self.run(name), nav_stage=info["nav_stage"], variant=info["variant"],
+                   zero_imagination=zero_imagination)
         write_eval(written, res)
         got = {"aggregate": res["aggregate"], "episodes": compact_episodes(res)}
         with open(cache + ".tmp", "w") as f:
@@ -245,12 +249,15 @@ class Experiment:
 
 
 def _check_pretrain_run(path: str) -> None:
-    """--pretrain: a run folder where every pretraining stage has finished."""
+    """--pretrain: a run folder where every pretraining stage has finished, in it or in the runs it
+    took models from (`mindjax train --from`), as the stages that read it look them up."""
+    from mindjax.train.restore import run_roots
     from mindjax.train.runs import RunDir
 
     if not os.path.isfile(os.path.join(path, "summary.json")):
         raise ValueError(f"--pretrain {path!r}: not a run folder with finished stages (no summary.json)")
-    done = RunDir(path, {}, True).read_summary()
+    done = {s for p in run_roots([path]) if os.path.isfile(os.path.join(p, "summary.json"))
+            for s in RunDir(p, {}, True).read_summary()}
     missing = [s for s in PRETRAIN_STAGES if s not in done]
     if missing:
         raise ValueError(f"--pretrain {path!r}: the stage(s) {missing} have not finished there "

@@ -4,7 +4,7 @@
     python experiments/report.py                          # write docs/results.md and README.md's table
     python experiments/report.py --check                  # exit 1 when either differs from the files
 
-Each experiment (`table1`, `ablation`, `fewshot`) writes OUT/results.json; its committed copy is
+Each experiment (`table1`, `ablation`, `fewshot`, `levers`, `mind_vs_pacman`) writes OUT/results.json; its committed copy is
 docs/results/<experiment>.json. Every figure of docs/results.md and of the README's results table
 is formatted here from those files, by the experiment's own `report_lines`, so no figure in the
 docs is typed by hand and a test (`--check`) fails when one drifts from the files.
@@ -18,16 +18,21 @@ import json
 import os
 import sys
 
-from mindjax.experiments import ablation, fewshot, table1
+from mindjax.experiments import ablation, fewshot, levers, mind_vs_pacman, table1
 from mindjax.experiments.common import in_order
 
-EXPERIMENTS = {"table1": table1, "ablation": ablation, "fewshot": fewshot}
+EXPERIMENTS = {"table1": table1, "ablation": ablation, "fewshot": fewshot, "levers": levers,
+               "mind_vs_pacman": mind_vs_pacman}
 COMMANDS = {"table1": "python experiments/table1.py --budget cpu",
             "ablation": "python experiments/ablation.py --budget cpu --pretrain RUN/pretrain",
-            "fewshot": "python experiments/fewshot.py --budget cpu --pretrain RUN/pretrain"}
+            "fewshot": "python experiments/fewshot.py --budget cpu --pretrain RUN/pretrain",
+            "levers": "python experiments/levers.py --budget cpu",
+            "mind_vs_pacman": "python experiments/mind_vs_pacman.py --budget cpu --pretrain RUN/pretrain"}
 TITLES = {"table1": "Table 1: navigation and answering on held-out houses",
           "ablation": "The reward ablation (Figure 5)",
-          "fewshot": "Few-shot navigation (Figures 4 and 6)"}
+          "fewshot": "Few-shot navigation (Figures 4 and 6)",
+          "levers": "What moves navigation: each lever alone against PACMAN (BC)",
+          "mind_vs_pacman": "MIND against PACMAN, with the imagination and state-size controls"}
 README_BEGIN, README_END = "<!-- results:table1 (written by experiments/report.py) -->", "<!-- /results:table1 -->"
 
 
@@ -70,8 +75,8 @@ def results_page(results: dict) -> str:
                       f"`python experiments/report.py --add OUT`.", ""]
             continue
         res = results[name]
-        body = (module.report_lines(res) if name == "table1" else
-                module.report_lines(res, None) if name == "ablation" else module.report_lines(res, False))
+        body = (module.report_lines(res, None) if name == "ablation" else
+                module.report_lines(res, False) if name == "fewshot" else module.report_lines(res))
         lines += [_setting(res), "", *body, ""]
     return "\n".join(lines).rstrip() + "\n"
 
