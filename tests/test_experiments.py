@@ -202,3 +202,11 @@ def test_a_pretrain_run_without_every_pretraining_stage_is_refused_naming_it(tin
     with pytest.raises(ValueError, match="no summary.json"):
         Experiment(str(out), budget("smoke"), tiny, quiet=True, pretrain=str(tmp_path))
     assert not out.exists()  # refused before anything was written
+    # stages finished in the run it took models from (--from) count, as the stages reading it find them
+    world = tmp_path / "world-model"
+    world.mkdir()
+    (world / "summary.json").write_text(json.dumps({s: {"steps": 2, "init_from": str(run)} for s in ("vae", "imagery")}))
+    Experiment(str(out), budget("smoke"), tiny, quiet=True, pretrain=str(world))
+    (world / "summary.json").write_text(json.dumps({"vae": {"steps": 2, "init_from": str(run)}}))
+    with pytest.raises(ValueError, match=r"\['imagery'\] have not finished"):  # ... but not a stage of neither
+        Experiment(str(tmp_path / "exp2"), budget("smoke"), tiny, quiet=True, pretrain=str(world))
