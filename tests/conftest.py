@@ -1,6 +1,7 @@
 """Test configuration: JAX's persistent compilation cache, shared small fixtures."""
 
 import os
+import re
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
@@ -156,8 +157,10 @@ def pytest_runtest_logreport(report):
     if os.environ.get("PYTEST_XDIST_WORKER") or not report.failed:
         return
     if _CRASH in str(report.longrepr) and not os.environ.get(_RETRY_ROOT):
-        if report.nodeid not in _CRASHED:
-            _CRASHED.append(report.nodeid)
+        # the controller names a test of an xdist group "<node id>@<group>", which pytest cannot select
+        nodeid = re.sub(r"@[\w.-]+$", "", report.nodeid)
+        if nodeid not in _CRASHED:
+            _CRASHED.append(nodeid)
         report.outcome = "rerun"  # its verdict is the retry's, at the session's end
     else:
         _FAILED.add(report.nodeid)

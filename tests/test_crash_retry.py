@@ -1,5 +1,6 @@
 """The suite's crash retry (tests/conftest.py): a test whose xdist worker dies runs once more in a
-fresh process and the run passes if it does; a run with any other failure is never retried."""
+fresh process and the run passes if it does (a test of an xdist group too, whose node id the
+controller reports with the group's suffix); a run with any other failure is never retried."""
 
 import os
 import shutil
@@ -11,6 +12,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 SUITE = '''
 import os
 
+import pytest
+
+
+@pytest.mark.xdist_group("smoke-runs")  # as the suite's own: its node id then ends in "@smoke-runs"
 def test_kills_its_worker_once():
     marker = os.environ["MINDJAX_TEST_MARKER"]
     if not os.path.exists(marker):
