@@ -30,9 +30,9 @@ from __future__ import annotations
 
 from mindjax.experiments import common
 from mindjax.experiments.common import (
-    Experiment, budget, claims_markdown, compare, episode_file, summarise, table_markdown, write_report,
+    Experiment, budget, claims_markdown, compare, episode_file, summarise, write_report,
 )
-from mindjax.experiments.table1 import PROTOCOLS, TABLES
+from mindjax.experiments.table1 import PROTOCOLS, TABLES, protocol_tables
 
 DEPTH = {"agent.perception.depth_input": True}
 AUX = {"agent.navigator.aux_heads": ["progress", "stop_near"]}
@@ -117,12 +117,7 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, p
 
 
 def report_lines(results: dict) -> list:
-    lines = []
-    for field, heading in PROTOCOLS.items():
-        lines += [f"### Spawn heading: {heading}", ""]
-        for metric, title in TABLES:
-            lines += [f"#### {title}", "", *table_markdown(results["intervals"][field], (metric,), order=ROWS), ""]
-    return lines + ["### Claims", "", *claims_markdown(results["claims"])]
+    return [*protocol_tables(results["intervals"], ROWS), "### Claims", "", *claims_markdown(results["claims"])]
 
 
 def main(argv=None):

@@ -22,9 +22,9 @@ from __future__ import annotations
 
 from mindjax.experiments import common
 from mindjax.experiments.common import (
-    Experiment, budget, claims_markdown, compare, episode_file, summarise, table_markdown, write_report,
+    Experiment, budget, claims_markdown, compare, episode_file, summarise, write_report,
 )
-from mindjax.experiments.table1 import PROTOCOLS, TABLES
+from mindjax.experiments.table1 import PROTOCOLS, TABLES, protocol_tables
 
 LEVELS = ("T-10", "T-30", "T-50")
 METRICS = (("success", True), ("d_T", False), ("accuracy", True))
@@ -121,12 +121,8 @@ def run(out: str, budget_name: str = "cpu", data=None, quiet=False, workers=2, p
 
 
 def report_lines(results: dict) -> list:
-    lines = ["### Verdicts", "", *results["verdicts"], ""]
-    for field, heading in PROTOCOLS.items():
-        lines += [f"### Spawn heading: {heading}", ""]
-        for metric, title in TABLES:
-            lines += [f"#### {title}", "", *table_markdown(results["intervals"][field], (metric,), order=ROWS), ""]
-    return lines + ["### Claims", "", *claims_markdown(results["claims"])]
+    return ["### Verdicts", "", *results["verdicts"], "", *protocol_tables(results["intervals"], ROWS),
+            "### Claims", "", *claims_markdown(results["claims"])]
 
 
 def main(argv=None):

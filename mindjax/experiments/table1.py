@@ -41,6 +41,17 @@ TABLES = (("success", "success (stopped within the success radius; higher is bet
 PROTOCOLS = {"rows": "expert", "rows_random_heading": "random"}
 
 
+def protocol_tables(intervals: dict, order) -> list:
+    """Markdown: per spawn-heading protocol, one table per metric of TABLES, rows in `order`
+    (`intervals`: a results file's {field: summarise(...)})."""
+    lines = []
+    for field, heading in PROTOCOLS.items():
+        lines += [f"### Spawn heading: {heading}", ""]
+        for metric, title in TABLES:
+            lines += [f"#### {title}", "", *table_markdown(intervals[field], (metric,), order=order), ""]
+    return lines
+
+
 def _evaluate_rows(exp: Experiment, spawn_heading: str) -> dict:
     """{row: [record per seed]} of every Table 1 row under one spawn-heading protocol."""
     rows = {k: [] for k in ROWS}
