@@ -43,7 +43,9 @@ NOTES = [
     "fresh (untrained) weights: the throughput is that of trained ones, but episodes end early "
     "(the stop action is sampled), so active_share is low",
     "env_share = env-only rollout (lax.scan of vmapped env.step, same houses, batch and length) / a2c update, "
-    "repeats interleaved; ratio_vs_env_only equals env_share by construction",
+    "repeats interleaved; ratio_vs_env_only equals env_share by construction; network_share = 1 - env_share "
+    "is below 0 when the env-only timing exceeds the update's, which only the host's noise does (tiny shapes, "
+    "few repeats)",
     "env-only per_call = benchmarks/env_step.py's way (compiled vmapped env.step called per step from Python), "
     "on the dataset's houses, timed next to each update; the goal is checked against it (goal_met), "
     "and against the scan (goal_met_vs_scan)",
