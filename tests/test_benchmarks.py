@@ -124,7 +124,7 @@ TRAIN_FLAGS = ("--sizes", "small", "--variants", "pacman", "--batches", "1", "--
                "--max-actions", "2", "--steps", "1", "--repeats", "1", "--cache-batches", "1", "--cache-stages", "qa",
                "--stage-batches", "1", "--stages", "qa", "a2c")
 
-A2C_FIELDS = ("env_frames_per_s", "env_share", "network_share", "ratio_vs_env_only", "ratio_vs_env_step_py",
+A2C_FIELDS = ("env_frames_per_s", "env_share", "ratio_vs_env_only", "ratio_vs_env_step_py",
               "update_s", "updates_per_s", "compile_s", "frames_per_update", "env_only_s", "env_only_steps_per_s",
               "env_step_py_s", "env_step_py_steps_per_s", "episode_length", "active_share",
               "active_env_frames_per_s", "loader_s")
@@ -144,7 +144,10 @@ def check_a2c(r):
     assert set(r["small"]) == {"a2c", "bc", "breakdown"} and r["a2c"] == {}  # the paper size was not asked for
     a = r["small"]["a2c"]["pacman"]["1"]
     positive(a, *A2C_FIELDS)
-    finite(a, "target_fields_s", "target_fields_mb", "return")
+    # network_share is 1 - env_share: at this test's 2-step, batch-1 update the two timings are a few
+    # milliseconds apart and one repeat each, so its sign is the host's noise, not a property of the code
+    finite(a, "target_fields_s", "target_fields_mb", "return", "network_share")
+    assert math.isclose(a["env_share"] + a["network_share"], 1.0, rel_tol=1e-9)
     assert a["frames_per_update"] == 2 and isinstance(a["goal_met"], bool) and isinstance(a["goal_met_vs_scan"], bool)
     assert math.isclose(a["ratio_vs_env_only"], a["env_share"], rel_tol=1e-9)  # both count B * T steps
     assert len(a["repeat_s"]) == len(a["env_only_repeat_s"]) == len(a["env_step_py_repeat_s"]) == 1
@@ -195,3 +198,15 @@ def check_stages(r):
     positive(a2c["update"]["parts_s"], "render_s")  # the env-only rollout of the same batch
     rows = r["stages_markdown"].splitlines()
     assert len(rows) == 5 and rows[2].startswith("| small | qa | pacman | 1 | cached |")
+
+
+def test_map_navigator(tmp_path, tiny, mind_run):
+    r = run_benchmark(tmp_path, "map_navigator", "--data", tiny, "--run", mind_run, "--limit", "2", "--batch", "2",
+                      "--max-actions", "8", "--levels", "0", "--headings", "random", "--segmentation", "true",
+                      "--ceiling-candidates", "8", "--timing-repeats", "1")
+    row = r["results"]["random/true"]
+    assert row["T-10"]["n"] >= 1 and sum(e["valid"] for e in row["episodes"]) == row["T-10"]["n"]
+    finite(row["T-10"], "success", "d_T", "d_0", "accuracy")
+    positive(r["timing"], "env_step_s", "rollout_step_s", "rollout_over_env")
+    assert r["timing"]["n_rollouts_timed"] == 1
+    assert 0.0 < r["ceiling"]["mean_ceiling"] <= 1.0 and r["ceiling"]["n"] >= 1

@@ -46,11 +46,13 @@ from mindjax.data.loader import Loader
 from mindjax.data.storage import Dataset
 from mindjax.data.questions import QUESTION_TYPES
 from mindjax.actions import TURN_LEFT, TURN_RIGHT
+from mindjax.eval.map_driver import MAP_DRIVERS, evaluate_map_batch, map_inputs
 from mindjax.eval.stream import stream_episodes
 from mindjax.eval.metrics import (
     DEFAULT_SUCCESS_RADIUS, METRIC_NAMES, accuracy_by_type, aggregate, check_success_radius, episode_metrics, in_room,
 )
 from mindjax.sim.camera import CameraConfig
+from mindjax.sim.mapping import MapConfig
 from mindjax.sim.env import EnvConfig, EQAEnv
 from mindjax.train.agent import Agent
 from mindjax.train.episodes import run_episodes, scripted_index, spawn_episodes
@@ -127,7 +129,7 @@ def _evaluate_batch(agent, env, params, key, batch, room, level, which, turns, r
 def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_actions: int = EVAL_MAX_ACTIONS,
              batch_size: int = EVAL_BATCH, seed: int = 0, driver: str = "agent", levels=(0, 1, 2),
              progress: bool = False, limit: int | None = None, success_radius: float = DEFAULT_SUCCESS_RADIUS,
-             spawn_heading: str = "expert", stream: bool = True) -> dict:
+             spawn_heading: str = "expert", stream: bool = True, map_config=None) -> dict:
     """Every question of `split` (or `limit` of them, `evaluated_questions`) from each spawn level
     in `levels`, with the spawn headings of `spawn_heading` ("expert" | "random", see the module
     docstring): per-episode metrics and the aggregates of `mindjax.eval.metrics.aggregate` (plain
@@ -135,15 +137,24 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
     `batch_size` slots that each start the next episode once theirs has ended
     (`mindjax.eval.stream`); without, in lockstep batches of `batch_size` stepped to the action
     limit (the same per-episode metrics for a deterministic navigator; the random walker draws
-    other walks)."""
+    other walks). `driver`: "agent" (the agent's planner and controller), a scripted walker
+    ("expert", "random", "forward") or the map navigator ("map", "map-truth":
+    `mindjax.eval.map_driver`, always in lockstep batches; `map_config` a `mindjax.sim.mapping.MapConfig`,
+    None for its defaults), each answered by the agent's QA model."""
     success_radius = check_success_radius(success_radius)
     check_spawn_heading(spawn_heading)
     s = agent.config.image_size
     env = EQAEnv(EnvConfig(camera=CameraConfig(width=s, height=s), max_actions=max_actions))
     loader = Loader(dataset, split, batch_size, target_fields=True)
     idx_all = evaluated_questions(loader.indices, limit)
-    which = scripted_index(driver)
-    which = None if which is None else jnp.int32(which)
+    map_classes = None
+    if driver in MAP_DRIVERS:  # lockstep batches: the streaming slots carry the agent's state, not a map
+        stream, which = False, None
+        target_class, box_class = map_inputs(dataset, split, idx_all)
+        map_classes = dict(zip(idx_all.tolist(), zip(target_class, box_class)))
+    else:
+        which = scripted_index(driver)
+        which = None if which is None else jnp.int32(which)
     per, lev, val, qidx = {k: [] for k in METRIC_NAMES}, [], [], []
     key = jax.random.key(seed)
     if stream:  # one call per level, the longest first (every call is the same program)
@@ -162,7 +173,12 @@ def evaluate(agent: Agent, params, dataset: Dataset, split: str = "test", max_ac
         turns = random_heading_turns(seed, pad, lvs) if spawn_heading == "random" else None
         batch = loader.batch(pad, np.arange(size) < n)
         room = jnp.asarray(dataset[split].questions["room"][pad])
-        if stream:
+        if map_classes is not None:
+            eps = turn_spawns(spawn_episodes(batch, lvs, room), jnp.zeros(size, jnp.int32) if turns is None else turns)
+            tc, bc = (np.stack(v) for v in zip(*(map_classes[int(j)] for j in pad)))
+            out = evaluate_map_batch(agent, env, params, jax.random.fold_in(key, i), eps, tc, bc, driver,
+                                     success_radius, map_config or MapConfig())
+        elif stream:
             eps = turn_spawns(spawn_episodes(batch, lvs, room), jnp.zeros(size, jnp.int32) if turns is None else turns)
             out = stream_episodes(agent, env, params, jax.random.fold_in(key, lv), eps, which, batch_size,
                                   success_radius)
@@ -224,7 +240,7 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
                models: tuple[str, ...] | None = None, zero_imagination: bool = False) -> tuple[Agent, dict, dict]:
     """(agent, params, info) of a run folder: every model the variant uses, each from the stage that
     trained it (in this run, or in the run it took pretrained models from). The navigator comes from
-    `nav_stage`, or the last of a2c / reinforce / bc that finished. With `need_navigator=False` (a
+    `nav_stage`, or the first finished of NAV_STAGES (a2c, reinforce, dagger, bc). With `need_navigator=False` (a
     scripted driver), a run with no finished navigation stage is evaluated too: the models only the
     agent's own navigation reads (navigator, question, vae, imagery) that no stage has trained are
     freshly initialised, and named in info["untrained"]. With `models`, only those are loaded, each
@@ -289,6 +305,16 @@ def load_agent(run: str, nav_stage: str | None = None, need_navigator: bool = Tr
     data = next((summary[s].get("data") for s in ((nav_stage,) if nav_stage else ()) + ("qa", "perception")
                  + tuple(summary) if s in summary and summary[s].get("data")), None)
     return agent, params, {"nav_stage": nav_stage, "data": data, "variant": agent_cfg.variant, "untrained": untrained}
+
+
+def resolve_agent(source, nav_stage: str | None = None) -> tuple[Agent, dict, dict]:
+    """(agent, params, info) of `source`: a run folder (`load_agent(source, nav_stage)`), or an
+    agent already loaded as such a triple (`mindjax.load_pretrained`'s), handed back as it is."""
+    if isinstance(source, tuple):
+        if nav_stage is not None and nav_stage != source[2].get("nav_stage"):
+            raise ValueError(f"the loaded agent's navigator is its {source[2].get('nav_stage')!r} one, not {nav_stage!r}")
+        return source
+    return load_agent(source, nav_stage)
 
 
 def fresh_eval_paths(run: str, base: str) -> tuple[str, str]:

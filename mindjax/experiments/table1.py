@@ -6,6 +6,9 @@ seeds, under the paper's spawn headings and under random ones (the heading contr
     PACMAN (BC)            PACMAN (BC+DAgger)   PACMAN (BC+REINFORCE)    PACMAN (BC+A2C)
     MIND (BC)              MIND (BC+DAgger)     MIND (BC+A2C)
     forward-only, random   scripted navigators with MIND's answerer (Wijmans et al. 2019)
+    map navigator          builds a map from depth and the perception model's segmentation, explores
+                           its frontiers, walks to a viewpoint of the object it detects
+                           (`mindjax.sim.mapping`); "(true segmentation)" reads the camera's labels
     oracle navigation      the expert walks, MIND's pretrained answerer answers: the ceiling
 
 One shared pretraining run (perception, VAE, imagery model, QA, seed 0) feeds every navigator;
@@ -22,10 +25,11 @@ from mindjax.experiments.common import (
 )
 
 LEVELS_CLAIMED = ("T-10", "T-30")
+MAP_ROWS = {"map navigator": "map", "map navigator (true segmentation)": "map-truth"}  # row -> eval driver
 ROWS = ("Blindfold", "PACMAN (BC)", "PACMAN (BC+DAgger)", "PACMAN (BC+REINFORCE)", "PACMAN (BC+A2C)", "MIND (BC)",
-        "MIND (BC+DAgger)", "MIND (BC+A2C)", "forward-only", "random", "oracle navigation (expert + QA)")
+        "MIND (BC+DAgger)", "MIND (BC+A2C)", "forward-only", "random", *MAP_ROWS, "oracle navigation (expert + QA)")
 ORACLE = ROWS[-1]
-ONE_EVALUATION = (ORACLE, "forward-only")  # the rows with nothing trained per seed
+ONE_EVALUATION = (ORACLE, "forward-only", *MAP_ROWS)  # the rows with nothing trained per seed
 LEARNED = ROWS[1:8]
 WALKERS = ("forward-only", "random")
 # what each table shows, in its order: (metric, title)
@@ -56,8 +60,9 @@ def _evaluate_rows(exp: Experiment, spawn_heading: str) -> dict:
     """{row: [record per seed]} of every Table 1 row under one spawn-heading protocol."""
     rows = {k: [] for k in ROWS}
     # the ceiling: the shared pretraining's answerer behind the dataset's expert (no navigator trained);
-    # forward-only has no randomness and the same answerer, so it too is one evaluation, not one per seed
-    for row, driver in ((ORACLE, "expert"), ("forward-only", "forward")):
+    # forward-only has no randomness and the same answerer, so it too is one evaluation, not one per
+    # seed; so is the map navigator, which trains nothing and reads the shared perception model
+    for row, driver in ((ORACLE, "expert"), ("forward-only", "forward"), *MAP_ROWS.items()):
         rows[row].append(exp.evaluate("pretrain", driver=driver, spawn_heading=spawn_heading))
     for seed in exp.budget.seeds:
         ev = lambda run, stage, driver="agent": exp.evaluate(run, stage, driver, seed, spawn_heading)  # noqa: E731
