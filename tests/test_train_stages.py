@@ -47,7 +47,7 @@ def _jit_curriculum(cfg, max_level):
 
 
 def _extra(level, s=0.0, c=0):
-    return bc.Extra(level=jnp.int32(level), acc_sum=jnp.float32(s), acc_count=jnp.int32(c), checks=jnp.int32(0))
+    return bc.Extra.at(level)._replace(acc_sum=jnp.float32(s), acc_count=jnp.int32(c))
 
 
 def test_curriculum_update_rule():
@@ -81,8 +81,7 @@ def test_curriculum_update_rule():
 
 def test_curriculum_runs_under_vmap():
     cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.5, check_every=1)
-    e = bc.Extra(level=jnp.array([5, 5, 195]), acc_sum=jnp.zeros(3), acc_count=jnp.zeros(3, jnp.int32),
-                 checks=jnp.zeros(3, jnp.int32))
+    e = jax.vmap(bc.Extra.at)(jnp.array([5, 5, 195]))
     new, mastered, _ = jax.vmap(lambda x, a: curriculum_update(x, a, jnp.int32(1), cfg, 200))(e, jnp.array([0.4, 0.6, 0.9]))
     np.testing.assert_array_equal(new.level, [5, 10, 200])
     np.testing.assert_array_equal(mastered, [False, True, True])
@@ -510,3 +509,26 @@ def test_each_update_compiles_once(tiny, ds, mind_run, tmp_path, stage):
         tctx = dataclasses.replace(ctx, config=cfg.stage(twin))
         got = programs.jitted_update(STAGE_DEFS[twin], tctx, tuple(DataParallel().mesh.devices.flat))
         assert got.prepare is update.prepare and got.program is not update.program
+
+
+def test_curriculum_plateau_advances_a_level_that_stopped_improving():
+    cfg = BCStageConfig(curriculum_start=5, curriculum_step=5, master_accuracy=0.9, check_every=1, plateau_checks=2,
+                        plateau_delta=0.05)
+    step = jax.jit(lambda extra, acc, t: bc._curriculum_step(extra, acc, t, cfg, 200))
+    e, log = _extra(5), []
+    # checks every update: 0.5 (best), 0.7 (improves), 0.6, 0.66 (above the last, not the best by 0.05)
+    # -> 2 stale checks: advance; at the new level the best starts afresh: 0.3 improves on nothing yet,
+    # 0.4 improves, 0.42, 0.43 -> advance
+    for t, acc in enumerate((0.5, 0.7, 0.6, 0.66, 0.3, 0.4, 0.42, 0.43), 1):
+        e, mastered, forced, plateau = step(e, jnp.float32(acc), jnp.int32(t))
+        assert not bool(mastered) and bool(forced) == bool(plateau)
+        log.append((int(e.level), bool(plateau)))
+    assert [lv for lv, _ in log] == [5, 5, 5, 10, 10, 10, 10, 15]
+    assert [t for t, (_, p) in enumerate(log, 1) if p] == [4, 8]
+    # without plateau_checks (the default) nothing but mastery and patience advances
+    cfg0 = dataclasses.replace(cfg, plateau_checks=0)
+    e = _extra(5)
+    for t in range(1, 10):
+        e, _, forced = curriculum_update(e, jnp.float32(0.5), jnp.int32(t), cfg0, 200)
+        assert not bool(forced)
+    assert int(e.level) == 5

@@ -12,6 +12,10 @@ With `level_patience` > 0, a level held for that many checks advances anyway, as
 EmbodiedQA's fixed schedule does: the teacher-forced accuracy of the last actions before a stop
 has a ceiling (when to stop turning is ambiguous from one 64x64 frame), so a strict threshold
 can hold a short run at the first level forever. Logged as `curriculum_forced`.
+With `plateau_checks` > 0, a level also advances once it has stopped improving: its check
+accuracy has not passed the level's best by `plateau_delta` for that many checks (the navigator
+has learned what it can of that distance; the threshold is no longer needed to be reachable).
+Logged as `curriculum_plateau`.
 
 Segments start where the agent would be spawned: at an expert pose d actions before the path
 reaches the target's position (`mindjax.data.spawns.arrival_index`, as evaluation counts its
@@ -92,12 +96,15 @@ class BCStageConfig(SegmentConfig):
     master_accuracy: float = 0.9  # mastered: teacher-forced greedy action accuracy over a check window
     check_every: int = 20  # updates per mastery check (the accuracy is averaged over them)
     level_patience: int = 0  # > 0: a level held for this many checks advances anyway (0: mastery only)
+    plateau_checks: int = 0  # > 0: a level whose check accuracy has not improved for this many checks advances
+    plateau_delta: float = 0.01  # the gain over the level's best check accuracy that counts as improving
     recovery_share: float = 0.5  # share of each epoch's rows that are recovery demonstrations (format 5; 0: none)
 
     def __post_init__(self):
         super().__post_init__()
         checks.positive_int(self, "curriculum_start", "curriculum_step", "check_every")
-        checks.non_negative_int(self, "level_patience")
+        checks.non_negative_int(self, "level_patience", "plateau_checks")
+        checks.number(self, "plateau_delta", allow_zero=True)
         if not 0 < self.master_accuracy <= 1:
             checks.bad(self, "master_accuracy", "must lie in (0, 1]")
         checks.number(self, "recovery_share", allow_zero=True)
@@ -117,35 +124,56 @@ class Data(NamedTuple):  # time-major (W, B, ...) segments
 
 class Extra(NamedTuple):
     """The curriculum (checkpointed): the level, the accuracy window since the last check, the
-    checks held at this level."""
+    checks held at this level, the level's best check accuracy and the checks since it improved."""
 
     level: jax.Array
     acc_sum: jax.Array
     acc_count: jax.Array
     checks: jax.Array
+    best: jax.Array
+    stale: jax.Array
+
+    @staticmethod
+    def at(level) -> "Extra":
+        """A fresh curriculum state at `level`."""
+        return Extra(level=jnp.int32(level), acc_sum=jnp.float32(0.0), acc_count=jnp.int32(0), checks=jnp.int32(0),
+                     best=jnp.float32(-1.0), stale=jnp.int32(0))
 
 
 def init_extra(ctx, params):
-    return Extra(level=jnp.int32(ctx.config.curriculum_start), acc_sum=jnp.float32(0.0), acc_count=jnp.int32(0),
-                 checks=jnp.int32(0))
+    return Extra.at(ctx.config.curriculum_start)
 
 
 def curriculum_update(extra, accuracy, step, config, max_level: int):
     """Fold one update's accuracy into the window; at every `check_every`-th step, back off
     `curriculum_step` actions if the window's mean accuracy reaches `master_accuracy` (or, with
-    `level_patience` > 0, once the level has been held for that many checks).
-    Returns (extra, mastered, forced)."""
+    `level_patience` > 0, once the level has been held for that many checks; or, with
+    `plateau_checks` > 0, once its check accuracy has not improved on the level's best by
+    `plateau_delta` for that many checks). Returns (extra, mastered, forced), where `forced`
+    holds for patience and plateau alike (`after_update` logs the plateau's apart)."""
+    new, mastered, forced, _ = _curriculum_step(extra, accuracy, step, config, max_level)
+    return new, mastered, forced
+
+
+def _curriculum_step(extra, accuracy, step, config, max_level: int):
     s = extra.acc_sum + accuracy
     c = extra.acc_count + 1
     check = (step % config.check_every) == 0
-    mastered = check & (s / jnp.maximum(c, 1) >= config.master_accuracy)
+    acc = s / jnp.maximum(c, 1)
+    mastered = check & (acc >= config.master_accuracy)
     held = extra.checks + check.astype(jnp.int32)
-    forced = check & ~mastered & (config.level_patience > 0) & (held >= config.level_patience)
+    patience = check & ~mastered & (config.level_patience > 0) & (held >= config.level_patience)
+    improved = acc >= extra.best + config.plateau_delta
+    stale = jnp.where(check, jnp.where(improved, 0, extra.stale + 1), extra.stale)
+    best = jnp.where(check & improved, acc, extra.best)
+    plateau = check & ~mastered & ~patience & (config.plateau_checks > 0) & (stale >= config.plateau_checks)
+    forced = patience | plateau
     up = mastered | forced
     level = jnp.where(up, jnp.minimum(extra.level + config.curriculum_step, max_level), extra.level)
     new = Extra(level=level.astype(jnp.int32), acc_sum=jnp.where(check, 0.0, s).astype(jnp.float32),
-                acc_count=jnp.where(check, 0, c).astype(jnp.int32), checks=jnp.where(up, 0, held).astype(jnp.int32))
-    return new, mastered, forced
+                acc_count=jnp.where(check, 0, c).astype(jnp.int32), checks=jnp.where(up, 0, held).astype(jnp.int32),
+                best=jnp.where(up, -1.0, best).astype(jnp.float32), stale=jnp.where(up, 0, stale).astype(jnp.int32))
+    return new, mastered, forced, plateau
 
 
 def prepare(ctx, params, extra, batch, key):
@@ -229,9 +257,10 @@ def frozen_frames(ctx, params, view):
 
 
 def after_update(ctx, extra, metrics, step):
-    new, mastered, forced = curriculum_update(extra, metrics["action_accuracy"], step, ctx.config, ctx.path_length)
+    new, mastered, forced, plateau = _curriculum_step(extra, metrics["action_accuracy"], step, ctx.config,
+                                                      ctx.path_length)
     return new, {"curriculum_level": new.level, "mastered": mastered.astype(jnp.float32),
-                 "curriculum_forced": forced.astype(jnp.float32)}
+                 "curriculum_forced": forced.astype(jnp.float32), "curriculum_plateau": plateau.astype(jnp.float32)}
 
 
 STAGE = Stage(name="bc", config=BCStageConfig, trains=("navigator", "question"), needs=("perception", "vae", "imagery"),

@@ -62,8 +62,7 @@ class Data(NamedTuple):
 
 def prepare(ctx, params, extra, batch, key):
     k_demo, k_run = jax.random.split(key)
-    last = bc.Extra(level=jnp.int32(ctx.path_length), acc_sum=jnp.float32(0.0), acc_count=jnp.int32(0),
-                    checks=jnp.int32(0))
+    last = bc.Extra.at(ctx.path_length)
     demo = bc.prepare(ctx, params, last, batch, k_demo)
     d = rl.prepare(ctx, params, extra, batch, k_run, corrective=True)
     return Data(demo=demo, traj=d.traj, valid=d.valid, tokens=d.tokens, token_mask=d.token_mask)
