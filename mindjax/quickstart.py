@@ -7,6 +7,9 @@
     OUT/*.png, *.gif     the pictures the report shows
 
 The budgets (`BUDGET`) are small: this shows every part working end to end, not trained agents.
+Beside its smoke runs the report evaluates and draws the shipped trained agents
+(`mindjax.pretrained`: mind-small, pacman-small) on the same test houses, none of which they
+trained on, so that what a trained MIND imagines is seen too.
 """
 
 from __future__ import annotations
@@ -30,8 +33,11 @@ OVERRIDES = {
     "reinforce.batch_size": 8, "reinforce.max_actions": 30, "reinforce.spawn_levels": ["T-10"],
     **{f"{s}.log_every": 5 for s in BUDGET}, **{f"{s}.checkpoint_every": 40 for s in BUDGET}, "qa.checkpoint_every": 500,
 }
-EVAL_MAX_ACTIONS = 50
+# mindjax eval's own cap: the expert needs up to about 60 actions from the T-50 spawns, more than
+# any smaller cap leaves it
+EVAL_MAX_ACTIONS = 100
 ORACLE = "oracle navigation (expert + MIND's QA)"
+SHIPPED = ("mind-small", "pacman-small")
 
 
 def _plan():
@@ -44,6 +50,7 @@ def quickstart(out: str | None = None, explicit: bool = False, quiet: bool = Fal
     from mindjax.data import load_dataset, preset
     from mindjax.data.generate import generate
     from mindjax.eval.evaluate import evaluate, load_agent, write_eval
+    from mindjax.pretrained import load_pretrained
     from mindjax.train.config import load_config
     from mindjax.train.loop import run_stage
 
@@ -83,10 +90,19 @@ def quickstart(out: str | None = None, explicit: bool = False, quiet: bool = Fal
         write_eval(run, res)
         results[name] = res
         timings[f"eval/{name}"] = time.monotonic() - t
+    shipped = {name: load_pretrained(name) for name in SHIPPED}
+    for name, (agent, params, info) in shipped.items():  # the trained agents, on the same houses
+        say(f"[quickstart] evaluating the shipped {name} on test")
+        t = time.monotonic()
+        res = evaluate(agent, params, ds, "test", max_actions=EVAL_MAX_ACTIONS, batch_size=16, progress=not quiet)
+        res.update(run=None, pretrained=name, nav_stage=info["nav_stage"], variant=info["variant"])
+        write_eval(os.path.join(out, name), res)
+        results[f"{name} (shipped)"] = res
+        timings[f"eval/{name}"] = time.monotonic() - t
 
     say("[quickstart] writing the report")
     t = time.monotonic()
-    pictures = _pictures(out, ds, runs)
+    pictures = _pictures(out, ds, runs, shipped["mind-small"])
     timings["report"] = time.monotonic() - t
     timings["total"] = time.monotonic() - t0
     _write_report(out, results, pictures, timings)
@@ -94,9 +110,10 @@ def quickstart(out: str | None = None, explicit: bool = False, quiet: bool = Fal
             "all": {v: r["aggregate"]["all"] for v, r in results.items()}}
 
 
-def _pictures(out, ds, runs) -> dict:
+def _pictures(out, ds, runs, trained) -> dict:
     """Learning curves, and for the first test question: MIND's mental images beside the real
-    frames, its GIF with the imagined subgoal inset, and the top-down paths of MIND and PACMAN."""
+    frames, its GIF with the imagined subgoal inset, and the top-down paths of MIND and PACMAN;
+    then the same of the shipped MIND agent `trained` (load_pretrained's triple) in OUT/mind-small/."""
     from mindjax.data.loader import Loader
     from mindjax.eval.pictures import episode_pictures
     from mindjax.train.runs import RunDir
@@ -106,14 +123,17 @@ def _pictures(out, ds, runs) -> dict:
     for variant, run in runs.items():
         records = RunDir(run, {}, True).read_metrics()
         p = os.path.join(out, f"curves_{variant}.png")
-        plot_learning_curves(p, {s: [r for r in records if r.get("stage") == s] for s in dict.fromkeys(
-            r["stage"] for r in records)}, metrics=("loss",), title=f"{variant}: loss per stage", smooth=3)
+        plot_learning_curves(p, records, metrics=("loss",), title=f"{variant}: loss per stage", smooth=3,
+                             per_stage=True)
         pics[f"curves_{variant}"] = p
     q = int(Loader(ds, "test", 1).indices[0])
     ep = episode_pictures(runs["mind"], q, out, data=ds.path, split="test", level=0,
                           others={"PACMAN (reinforce)": runs["pacman"]}, max_actions=EVAL_MAX_ACTIONS)
     pics.update(mental_grid=ep["files"]["mental_images"], mental_gif=ep["files"]["gif"], topdown=ep["files"]["topdown"],
                 question=f"{ep['question']} (answer: {ep['answer']})", ahead=ep["ahead"])
+    tr = episode_pictures(trained, q, os.path.join(out, "mind-small"), data=ds.path, split="test", level=0,
+                          max_actions=EVAL_MAX_ACTIONS)
+    pics.update(trained_grid=tr["files"]["mental_images"], trained_gif=tr["files"]["gif"], trained_ahead=tr["ahead"])
     return pics
 
 
@@ -142,6 +162,9 @@ def _write_report(out, results, pics, timings):
         "The tiny preset (30 houses), every training stage at a small budget, and evaluation on the test",
         f"split from the T-10/30/50 spawns with at most {EVAL_MAX_ACTIONS} actions. These budgets show the",
         "pipeline working end to end; they do not train agents to the paper's level.", "",
+        "**Rows `mind`, `pacman` and the oracle are this quickstart's smoke runs (minutes of training); rows "
+        "marked `(shipped)` are the trained agents that ship with mindjax (`mindjax pretrained`), on the same "
+        "test houses, none of which they trained on.**", "",
         "## Metrics (test split)", "", *rows, "",
         "## Answering behind the expert (test split, per question type)", "",
         "The expert walks each episode; MIND's answerer answers from the last five frames. Chance is 1/k for",
@@ -154,6 +177,9 @@ def _write_report(out, results, pics, timings):
         "the agent really saw there (white: the episode had ended first). An imagination that",
         "predicts looks like the bottom row, not like the top one.", "",
         f"![mental images]({rel(pics['mental_grid'])})", "", f"![episode]({rel(pics['mental_gif'])})", "",
+        "## What a trained MIND imagines (the shipped mind-small)", "",
+        f"The same question and spawn; its imagery predicts {_future(pics['trained_ahead'])}.", "",
+        f"![trained mental images]({rel(pics['trained_grid'])})", "", f"![trained episode]({rel(pics['trained_gif'])})", "",
         "## Paths", "", f"![top-down]({rel(pics['topdown'])})", "",
         "## Time (s)", "", "| part | s |", "|---|---|", *[f"| {k} | {v:.1f} |" for k, v in timings.items()], "",
     ]

@@ -8,7 +8,7 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 import jax  # noqa: E402
 
 # one cache for the whole session, this process's and its children's (tests/train_helpers.py:
-# subprocess_env); mindjax.cli.enable_compilation_cache, which the CLI tests call in this process, keeps it
+# subprocess_env); mindjax.enable_compilation_cache, which the CLI tests call in this process, keeps it
 _CACHE = os.path.abspath(os.environ.get("MINDJAX_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", ".jax_cache")))
 os.environ["MINDJAX_JAX_CACHE"] = _CACHE
 jax.config.update("jax_compilation_cache_dir", _CACHE)

@@ -11,9 +11,9 @@ import subprocess
 import jax
 
 import train_helpers as th
-from mindjax.cli import enable_compilation_cache
+from mindjax import enable_compilation_cache
 
-_SHOW = ("import jax; from mindjax.cli import enable_compilation_cache; enable_compilation_cache(); "
+_SHOW = ("import jax; from mindjax import enable_compilation_cache; enable_compilation_cache(); "
          "print(jax.config.jax_compilation_cache_dir)")
 
 

@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mindjax.cli import main
+from mindjax.cli import EXIT_REFUSED, main
 from mindjax.data import DatasetError, SPLITS, answer_from_ground_truth, load_dataset, preset, verify
 from mindjax.data.generate import demonstrator, generate
 from mindjax.data.loader import Loader
@@ -238,7 +238,7 @@ def test_never_overwrites(tiny, tmp_path):
     before = _files(tiny)
     with pytest.raises(FileExistsError, match="overwrite"):
         generate(tiny, preset("tiny"), seed=0, progress=False)
-    assert main(["data", "generate", "--preset", "tiny", "--out", tiny, "--quiet"]) == 2
+    assert main(["data", "generate", "--preset", "tiny", "--out", tiny, "--quiet"]) == EXIT_REFUSED
     assert _files(tiny) == before
     busy = tmp_path / "busy"
     busy.mkdir()

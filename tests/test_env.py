@@ -17,17 +17,13 @@ from mindjax.scenes.config import CONTACT_SKIN
 from mindjax.scenes.generator import generate_house
 from mindjax.scenes.navigation import distance_field, geodesic_distance
 from mindjax.sim.camera import CameraConfig
-from mindjax.sim.env import AutoResetWrapper, EnvConfig, Episode, EQAEnv, make_episode
+from mindjax.sim.env import AutoResetWrapper, EnvConfig, Episode, EQAEnv, make_episode, random_episodes, stack
 from mindjax.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from mindjax.sim.physics import PhysicsConfig
 
 B = 8  # houses per batch, all different
 E = 3  # episodes per house in the auto-reset pool
 H = W = 64
-
-
-def stack(trees):
-    return jax.tree.map(lambda *x: jnp.stack(x), *trees)
 
 
 def take(tree, i):
@@ -451,3 +447,70 @@ def test_env_config_errors_name_the_field(kwargs, field):
 def test_env_rejects_a_non_config():
     with pytest.raises(ValueError, match="EnvConfig"):
         EQAEnv(PhysicsConfig())
+
+
+# ---------------------------------------------------------------------------
+# Composing helpers: random episodes, stacking
+# ---------------------------------------------------------------------------
+
+
+def test_random_episodes_start_and_end_on_one_connected_region(houses):
+    from scipy import ndimage
+
+    h = houses[0]
+    scene = h.to_arrays(DEFAULT_MAX_BOXES)
+    eps = random_episodes(np.random.default_rng(3), h, scene, 16, min_distance=2.0)
+    assert eps.start_pose.shape == (16, 3) and eps.distance.shape == (16, *scene.free.shape)
+    free, origin = h.nav_grid()
+    labels, _ = ndimage.label(free)
+    cell = lambda xy: tuple(((np.asarray(xy) - origin) // h.config.cell_size).astype(int))  # noqa: E731
+    for s, t, d in zip(np.asarray(eps.start_pose), np.asarray(eps.target_xy), np.asarray(eps.distance)):
+        assert free[cell(s[:2])] and free[cell(t)] and labels[cell(s[:2])] == labels[cell(t)]
+        assert np.linalg.norm(s[:2] - t) >= 2.0 and -np.pi <= s[2] < np.pi
+        # the pool's distance field is the target's, and the start reaches it
+        assert np.isfinite(float(geodesic_distance(distance_field(scene.free, scene.grid_origin, scene.cell_size, t),
+                                                   jnp.asarray(s[:2]))))
+        np.testing.assert_array_equal(d, np.asarray(distance_field(scene.free, scene.grid_origin, scene.cell_size, t).dist))
+    one = random_episodes(np.random.default_rng(3), h, scene)
+    assert one.start_pose.shape == (3,)
+    with pytest.raises(ValueError, match="min_distance"):
+        random_episodes(np.random.default_rng(0), h, scene, 2, min_distance=1e3)
+
+
+def test_stack_names_the_leaf_whose_shapes_differ(houses):
+    a, b = houses[0].to_arrays(DEFAULT_MAX_BOXES), houses[1].to_arrays(DEFAULT_MAX_BOXES // 2)
+    both = stack([a, houses[1].to_arrays(DEFAULT_MAX_BOXES)])
+    assert both.box_center.shape == (2, DEFAULT_MAX_BOXES, 3)
+    with pytest.raises(ValueError, match=r"\.box_center is .* in item 1"):
+        stack([a, b])
+    with pytest.raises(ValueError, match="nothing to stack"):
+        stack([])
+
+
+def test_gymnax_view_is_the_auto_reset_env_with_obs_and_key_in(env, auto, keys, scenes, pool):
+    from mindjax.sim.gym import INFO_KEYS, GymnaxEQA
+
+    _, areset, astep = auto
+    gym = GymnaxEQA(env, observation="rgbd")
+    params = jax.vmap(gym.make_params)(scenes, pool)
+    greset, gstep = jax.jit(jax.vmap(gym.reset)), jax.jit(jax.vmap(gym.step))
+    obs, s = greset(keys, params)
+    ref = areset(keys, scenes, pool)
+    assert obs.shape == (B, *gym.observation_shape) == (B, H, W, 4)
+    np.testing.assert_array_equal(obs[..., :3], ref.obs.rgb)
+    np.testing.assert_allclose(obs[..., 3], np.clip(np.asarray(ref.obs.depth) / 10.0, 0, 1), atol=1e-6)
+    # the step's key draws the next episode: the same key as the wrapper's own gives its step, bit for bit
+    stop = actions(STOP)
+    obs1, s1, r, done, info = gstep(jax.vmap(lambda st: st.info["key"])(s), s, stop, params)
+    want = astep(ref, stop)
+    np.testing.assert_array_equal(s1.pose, want.pose)
+    np.testing.assert_array_equal(obs1[..., :3], want.obs.rgb)
+    assert bool(done.all()) and set(info) == set(INFO_KEYS)
+    np.testing.assert_array_equal(r, want.reward)
+    # other keys, other next episodes: over 8 houses x 3 pool episodes, some house starts elsewhere
+    starts = [np.asarray(gstep(jax.random.split(jax.random.key(k), B), s, stop, params)[1].pose) for k in range(4)]
+    assert any(not np.array_equal(starts[0], x) for x in starts[1:])
+    with pytest.raises(ValueError, match="observation"):
+        GymnaxEQA(env, observation="pixels")
+    with pytest.raises(ValueError, match="pool"):
+        gym.make_params(take(scenes, 0), Episode(pool.start_pose[0], pool.target_xy[0]))

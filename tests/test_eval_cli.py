@@ -14,7 +14,7 @@ import shutil
 import numpy as np
 import pytest
 
-from mindjax.cli import main
+from mindjax.cli import EXIT_REFUSED, main
 from mindjax.data import load_dataset
 from mindjax.data.questions import QUESTION_TYPES
 from mindjax.eval.evaluate import chance_accuracy
@@ -65,7 +65,7 @@ def test_eval_cli_writes_json_and_markdown(tiny, mind_run, tmp_path, capsys):
             assert v["n"] == len(mine) and (v["accuracy"] == (np.mean(mine) if mine else None))
     assert "per question type" in open(printed["json"][:-5] + ".md").read()
     # an agent driver still needs a navigator
-    assert main(["eval", "--run", run] + common) == 2
+    assert main(["eval", "--run", run] + common) == EXIT_REFUSED
     assert "train bc first" in capsys.readouterr().err
     cfg = load_config("mind", size=b.size, overrides=b.overrides)
     run_stage("bc", tiny, run, cfg, steps=1, quiet=True)
@@ -86,9 +86,9 @@ def test_eval_cli_writes_json_and_markdown(tiny, mind_run, tmp_path, capsys):
     assert zeroed["zero_imagination"] is True and res.get("zero_imagination") is False
     assert [e["question"] for e in zeroed["episodes"]] == [e["question"] for e in res["episodes"]]
     capsys.readouterr()
-    assert main(["eval", "--run", run, "--driver", "expert", "--zero-imagination"] + common) == 2  # no planner
+    assert main(["eval", "--run", run, "--driver", "expert", "--zero-imagination"] + common) == EXIT_REFUSED  # no planner
     assert "--zero-imagination" in capsys.readouterr().err
-    assert main(["eval", "--run", str(tmp_path / "nope")]) == 2
+    assert main(["eval", "--run", str(tmp_path / "nope")]) == EXIT_REFUSED
 
 
 def test_eval_cli_spawn_heading_success_radius_and_compare(mind_run, tmp_path, capsys):
@@ -98,8 +98,8 @@ def test_eval_cli_spawn_heading_success_radius_and_compare(mind_run, tmp_path, c
     common = ["eval", "--run", run, "--driver", "expert", "--max-actions", "60", "--batch-size", str(b.eval_batch),
               "--quiet"]
     capsys.readouterr()
-    # bad input: named, exit 2, nothing written
-    assert main(common + ["--success-radius", "0"]) == 2
+    # bad input: named, exit 3 (refused), nothing written
+    assert main(common + ["--success-radius", "0"]) == EXIT_REFUSED
     assert "--success-radius" in capsys.readouterr().err
     assert not os.path.exists(os.path.join(run, "eval"))
     with pytest.raises(SystemExit) as e:
@@ -128,6 +128,6 @@ def test_eval_cli_spawn_heading_success_radius_and_compare(mind_run, tmp_path, c
     # files of other questions are refused, naming both
     assert main(common + ["--limit", "2"]) == 0
     other = json.loads(capsys.readouterr().out)["json"]
-    assert main(["compare", "--a", paths["expert"], "--b", other, "--metric", "d_T"]) == 2
+    assert main(["compare", "--a", paths["expert"], "--b", other, "--metric", "d_T"]) == EXIT_REFUSED
     err = capsys.readouterr().err
     assert "different episodes" in err and os.path.basename(other) in err

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from mindjax.cli import main
+from mindjax.cli import EXIT_REFUSED, main
 from mindjax.data import load_dataset
 from mindjax.eval.evaluate import load_agent
 from mindjax.eval.imagery import imagery_metrics
@@ -104,7 +104,7 @@ def test_a_run_without_a_finished_imagery_stage_is_refused_naming_it(mind_run, t
     with open(os.path.join(run, "summary.json"), "w") as f:
         json.dump(summary, f)
     capsys.readouterr()
-    assert main(["eval", "--run", run, "--split", "test", "--imagery", "--quiet"]) == 2
+    assert main(["eval", "--run", run, "--split", "test", "--imagery", "--quiet"]) == EXIT_REFUSED
     err = capsys.readouterr().err
     assert "'imagery' parameters" in err and "mindjax train imagery" in err
     assert not os.path.exists(os.path.join(run, "eval", "test-imagery.json"))

@@ -133,7 +133,7 @@ CHECK_RUNS = {table1: _table1_runs, ablation: _ablation_runs, fewshot: lambda ou
 
 
 @pytest.mark.parametrize("module, n_rows, pictures", [
-    (table1, 11, ()),
+    (table1, 13, ()),
     (ablation, 5, ("ablation.png",)),
     (fewshot, 0, ("fewshot_accuracy.png", "fewshot_d_delta.png", "learning_curves.png")),
     (mind_vs_pacman, 10, ()),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from mindjax.scenes import DEFAULT_MAX_BOXES
-from mindjax.cli import main
+from mindjax.cli import EXIT_REFUSED, main
 from mindjax.scenes import generate_house
 from mindjax.sim import CameraConfig, EnvConfig, Episode, EQAEnv
 from mindjax.actions import STOP
@@ -118,13 +118,19 @@ def test_a_policy_that_never_stops_runs_every_step(expert_runs):
 
 def test_demo_writes_pictures_and_refuses_to_overwrite(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["demo", "--out", str(out), "--seed", "1", "--steps", "40", "--resolution", "24", "--quiet"]) == 0
+    assert main(["demo", "--out", str(out), "--seed", "4", "--steps", "40", "--resolution", "24", "--quiet"]) == 0
     for f in ("topdown.png", "frames.png", "episode.gif", "summary.json"):
         assert (out / f).stat().st_size > 0
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["actions"] >= 1 and summary["d_T"] <= summary["d_0"]
+    assert summary["actions"] >= 1 and summary["d_T"] < 0.3 and summary["stopped"]
+    assert summary["facing_error_deg"] is None or summary["facing_error_deg"] <= 4.5 + 1.0  # its 9-degree bin
+    # an action budget the expert cannot reach the object in: refused, saying why, nothing left behind
+    short = tmp_path / "short"
+    assert main(["demo", "--out", str(short), "--seed", "1", "--steps", "3", "--resolution", "24", "--quiet"]) \
+        == EXIT_REFUSED
+    assert "no path" in capsys.readouterr().err and not short.exists()
     before = {f: os.path.getmtime(out / f) for f in os.listdir(out)}
-    assert main(["demo", "--out", str(out), "--quiet"]) == 2
+    assert main(["demo", "--out", str(out), "--quiet"]) == EXIT_REFUSED
     assert "already exists" in capsys.readouterr().err
     assert {f: os.path.getmtime(out / f) for f in os.listdir(out)} == before
 
@@ -133,6 +139,6 @@ def test_demo_default_folder_is_fresh(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     os.makedirs("runs/demo")
     (tmp_path / "runs/demo/keep.txt").write_text("mine")
-    assert main(["demo", "--steps", "40", "--resolution", "24", "--quiet"]) == 0  # same shapes: no recompile
+    assert main(["demo", "--seed", "4", "--steps", "40", "--resolution", "24", "--quiet"]) == 0  # same shapes: no recompile
     assert (tmp_path / "runs/demo/keep.txt").read_text() == "mine"
     assert (tmp_path / "runs/demo-2/topdown.png").exists()

@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mindjax.data.vocab import ANSWER_VOCAB, QUESTION_VOCAB
 from mindjax.models import Blindfold, QAConfig, QAModel, QuestionConfig, blindfold_config, with_mental_image
 
 Q = QuestionConfig(vocab_size=30, max_len=6, embed_dim=8, hidden=12)
@@ -26,10 +27,12 @@ def qa():
 
 
 def test_default_shapes():
+    # sized from the dataset's vocabularies by default: one logit per answer a question can have
     model = QAModel()
     params = jax.eval_shape(model.init, jax.random.key(0))
     out = jax.eval_shape(model.answer, params, jnp.zeros((2, 5, 2048)), jnp.ones((2, 5), bool), TOKENS)
-    assert out.shape == (2, 172) and out.dtype == jnp.float32
+    assert out.shape == (2, len(ANSWER_VOCAB.tokens)) and out.dtype == jnp.float32
+    assert params["question"]["embed"]["embedding"].shape[0] == len(QUESTION_VOCAB.tokens)
     assert params["question"]["lstm1"]["hi"]["kernel"].shape == (128, 128)
 
 

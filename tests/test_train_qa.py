@@ -167,7 +167,7 @@ def test_a_run_of_the_old_perception_layout_is_refused_naming_the_field(tiny, tm
     nothing in it is written."""
     import glob
 
-    from mindjax.cli import main
+    from mindjax.cli import EXIT_REFUSED, main
 
     run = tmp_path / "old"
     cfg = th.run_config("mind")
@@ -192,8 +192,8 @@ def test_a_run_of_the_old_perception_layout_is_refused_naming_the_field(tiny, tm
     with pytest.raises(ValueError, match="feature_dim"):
         run_stage("qa", tiny, str(run), cfg, steps=2, quiet=True)
     capsys.readouterr()
-    assert main(["train", "qa", "--data", tiny, "--run", str(run), "--quiet"]) == 2
+    assert main(["train", "qa", "--data", tiny, "--run", str(run), "--quiet"]) == EXIT_REFUSED
     assert "feature_dim" in capsys.readouterr().err
-    assert main(["eval", "--run", str(run), "--driver", "expert", "--limit", "2", "--quiet"]) == 2
+    assert main(["eval", "--run", str(run), "--driver", "expert", "--limit", "2", "--quiet"]) == EXIT_REFUSED
     assert "feature_dim" in capsys.readouterr().err
     assert snapshot() == before

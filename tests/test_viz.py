@@ -104,6 +104,25 @@ def house():
     return generate_house(0, HouseConfig())
 
 
+def test_frame_strip_labels_each_frame_with_its_step_and_action(tmp_path):
+    from mindjax.viz import save_frame_strip
+    from mindjax.viz.mental import BAND_H
+
+    rng = np.random.default_rng(0)
+    frames = rng.uniform(size=(6, 8, 8, 3)).astype(np.float32)
+    img = iio.imread(save_frame_strip(str(tmp_path / "s.png"), frames, columns=3, scale=1, actions=[0, 0, 3, 1, 2]))
+    f = to_uint8(frames)
+    for i in range(6):
+        r, c = divmod(i, 3)
+        y, x = r * (BAND_H + 8 + 2), c * (8 + 2)
+        np.testing.assert_array_equal(img[y + BAND_H:y + BAND_H + 8, x:x + 8], f[i])  # the frame, exact
+        assert img[y:y + BAND_H, x:x + 8].min() < 128  # its band holds text
+    bands = [img[0:BAND_H, c * 10:c * 10 + 8] for c in range(3)]  # t 0 forward, t 1 forward, t 2 stop
+    assert not np.array_equal(bands[0], bands[2]) and not np.array_equal(bands[1], bands[2])
+    plain = iio.imread(save_frame_strip(str(tmp_path / "p.png"), frames, columns=3, scale=1, labels=False))
+    assert plain.shape[0] == 2 * (8 + 2)
+
+
 def test_episode_paths(tmp_path, house):
     pts = house.free_points()
     expert = np.concatenate([pts[:20], np.zeros((20, 1))], 1)
@@ -113,6 +132,26 @@ def test_episode_paths(tmp_path, house):
     assert iio.imread(p).ndim == 3
     plot_topdown(house, str(tmp_path / "plain.png"), paths={"expert": expert})  # unchanged call still works
     assert (tmp_path / "plain.png").exists() and not list(tmp_path.glob("*.tmp.png"))
+
+
+def test_topdown_leaves_doorways_open_and_the_legend_beside_the_plan(tmp_path, house):
+    import matplotlib.pyplot as plt
+
+    assert house.doors, "the fixture house has doors"
+    fig = plot_topdown(house, str(tmp_path / "t.png"), paths={"expert": house.free_points()[:5]}, target=(1.0, 1.0))
+    ax = fig.axes[0]
+    filled = [p for p in ax.patches if p.get_fill() and p.get_alpha() == 1.0]  # the walls, as drawn
+    for door in house.doors:
+        x, y = door.center
+        inside = [p for p in filled if p.get_x() <= x <= p.get_x() + p.get_width()
+                  and p.get_y() <= y <= p.get_y() + p.get_height()]
+        assert not inside, f"a wall covers the doorway at {door.center}"
+    overhead = house.box_center[:, 2] - house.box_half[:, 2] >= 1.5
+    assert sum(not p.get_fill() for p in ax.patches) == int(overhead.sum()) > 0  # each lintel outlined
+    fig.canvas.draw()
+    legend, plan = ax.get_legend().get_window_extent(), ax.get_window_extent()
+    assert legend.x0 >= plan.x1  # beside the plan: no room label or path beneath it
+    plt.close(fig)
 
 
 def _records(stages=("bc", "a2c")):
@@ -133,6 +172,21 @@ def test_learning_curves(tmp_path):
     assert iio.imread(p).ndim == 3 and not list(tmp_path.glob("*.tmp.png"))
     with pytest.raises(ValueError, match="nope"):
         plot_learning_curves(str(tmp_path / "x.png"), _records(), ["nope", "nada"])
+    # one panel per stage, each on its own scale; a loss falling over decades on a log axis
+    recs = _records() + [{"step": 30 + i, "stage": "vae", "loss": 1e4 / (i + 1) ** 3} for i in range(10)]
+    import matplotlib.pyplot as plt
+    from mindjax.viz import curves
+    seen = {}
+    real_save = curves._save
+    curves._save = lambda fig, path: (seen.update(fig=fig), real_save(fig, path))[1]
+    try:
+        plot_learning_curves(str(tmp_path / "st.png"), recs, "loss", per_stage=True)
+    finally:
+        curves._save = real_save
+    axes = [ax for ax in seen["fig"].axes if ax.get_visible()]
+    assert [ax.get_title() for ax in axes] == ["bc loss", "a2c loss", "vae loss"]
+    assert [ax.get_yscale() for ax in axes] == ["linear", "linear", "log"]
+    plt.close(seen["fig"])
     with pytest.raises(ValueError):
         plot_learning_curves(str(tmp_path / "x.png"), _records(), "loss", stage="vae")
     assert not (tmp_path / "x.png").exists()

@@ -37,6 +37,7 @@ import jax
 import jax.numpy as jnp
 
 from mindjax import checks
+from mindjax.data.vocab import ANSWER_VOCAB
 from mindjax.models import _common as C
 from mindjax.models.question import QuestionConfig, QuestionModule
 
@@ -48,7 +49,8 @@ class QAConfig:
     image_positions: int = 16  # PerceptionConfig.feature_positions: cells of that map
     num_frames: int = 5
     hidden: int = 256  # val accuracy rises little past 256 for twice the time (docs/log.md)
-    num_answers: int = 172  # the paper's answer count; set from the dataset's answer vocabulary
+    # the dataset's answer vocabulary (the paper's has 172 answers; these houses' catalogue gives fewer)
+    num_answers: int = len(ANSWER_VOCAB.tokens)
     dropout: float = 0.5  # rate, in training only (EmbodiedQA's VQA)
     attention: str = "spatial"  # "spatial": over every cell of every frame; "frame": over whole frames
     use_vision: bool = True  # False: question only (the blindfold baseline)

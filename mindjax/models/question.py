@@ -21,13 +21,14 @@ import flax.linen as nn
 import jax.numpy as jnp
 
 from mindjax import checks
+from mindjax.data.vocab import MAX_QUESTION_TOKENS, QUESTION_VOCAB
 from mindjax.models import _common as C
 
 
 @dataclasses.dataclass(frozen=True)
 class QuestionConfig:
-    vocab_size: int = 128  # set from the dataset's question vocabulary
-    max_len: int = 16  # token slots of a padded question (used for init)
+    vocab_size: int = len(QUESTION_VOCAB.tokens)  # the dataset's question vocabulary
+    max_len: int = MAX_QUESTION_TOKENS  # token slots of a padded question (used for init)
     embed_dim: int = 64
     hidden: int = 128  # size of the encoding
     layers: int = 2

@@ -109,6 +109,25 @@ class House:
         free, origin = self.nav_grid()
         return np.asarray(origin) + (np.argwhere(free) + 0.5) * self.config.cell_size
 
+    def reachable_points(self) -> np.ndarray:
+        """(N, 2) centres of the free cells of the largest connected free region: any two of them
+        are joined by a path the agent fits along (`free_points` may hold cut-off pockets)."""
+        from scipy import ndimage
+
+        free, origin = self.nav_grid()
+        labels, n = ndimage.label(free)
+        if n == 0:
+            raise ValueError(f"house {self.seed}: no free navigation cell")
+        biggest = 1 + int(np.argmax(ndimage.sum(free, labels, index=np.arange(1, n + 1))))
+        return np.asarray(origin) + (np.argwhere(labels == biggest) + 0.5) * self.config.cell_size
+
+    def random_poses(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """(n, 3) float32 start poses (x, y, yaw): centres of reachable free cells
+        (`reachable_points`), each with a uniform heading in [-pi, pi)."""
+        pts = self.reachable_points()
+        xy = pts[rng.integers(len(pts), size=n)]
+        return np.concatenate([xy, rng.uniform(-np.pi, np.pi, (n, 1))], axis=1).astype(np.float32)
+
     # -- export -----------------------------------------------------------------------
 
     def to_mjcf(self) -> str:

@@ -105,6 +105,16 @@ def distance_field(free, origin, cell_size, target_xy, sweeps_per_check: int = 8
     cell_size = jnp.asarray(cell_size, jnp.float32)
     target_xy = jnp.asarray(target_xy, jnp.float32)
     d0 = seed_distances(free, origin, cell_size, target_xy)
+    return DistanceField(relax_distances(free, d0, cell_size, sweeps_per_check), origin, cell_size, target_xy)
+
+
+def relax_distances(free, d0, cell_size, sweeps_per_check: int = 8) -> jax.Array:
+    """min over seeds s of d0[s] + the shortest 8-connected path (no corner cutting) from each free
+    cell to s: Bellman-Ford from the initial distances `d0` (G, G) (inf off the seeds) until nothing
+    changes. `distance_field` seeds it at one target; a caller may seed many cells, each with its
+    own offset (a multi-goal field)."""
+    free = jnp.asarray(free, bool)
+    cell_size = jnp.asarray(cell_size, jnp.float32)
     # a move from (i, j) to (i + di, j + dj) is allowed if both cells are free and,
     # for a diagonal, both cells it passes by are free too
     allowed = []
@@ -125,8 +135,8 @@ def distance_field(free, origin, cell_size, target_xy, sweeps_per_check: int = 8
         new = jax.lax.fori_loop(0, sweeps_per_check, lambda _, x: relax(x), d)
         return new, jnp.any(new != d)
 
-    d, _ = jax.lax.while_loop(lambda c: c[1], body, (d0, jnp.array(True)))
-    return DistanceField(d, origin, cell_size, target_xy)
+    d, _ = jax.lax.while_loop(lambda c: c[1], body, (jnp.asarray(d0, jnp.float32), jnp.array(True)))
+    return d
 
 
 def geodesic_distance(df: DistanceField, xy) -> jax.Array:

@@ -19,11 +19,12 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
 import flax.struct
 import jax
 import jax.numpy as jnp
+import numpy as np
 from mujoco import mjx
 
 from mindjax import checks
@@ -64,6 +65,46 @@ def make_episode(scene: SceneArrays, start_pose, target_xy) -> Episode:
     """An Episode with its distance field computed (jit/vmap it for many episodes)."""
     df = distance_field(scene.free, scene.grid_origin, scene.cell_size, target_xy)
     return Episode(jnp.asarray(start_pose, jnp.float32), jnp.asarray(target_xy, jnp.float32), df.dist)
+
+
+def random_episodes(rng: np.random.Generator, house, scene: SceneArrays, n: Optional[int] = None,
+                    min_distance: float = 1.0) -> Episode:
+    """Episodes in `house` (its `scene = house.to_arrays(...)`): a start at a reachable free cell with
+    a uniform heading (`House.random_poses`) and a target at another reachable cell at least
+    `min_distance` metres away in a straight line, with distance fields (so an AutoResetWrapper pool
+    when n is given). n=None: one Episode; else a batch with leading axis n."""
+    pts = house.reachable_points()
+    k = 1 if n is None else int(n)
+    if k <= 0:
+        raise ValueError(f"random_episodes: n must be positive (got {n})")
+    starts = house.random_poses(rng, k)
+    targets = np.empty((k, 2), np.float32)
+    for i, s in enumerate(starts):
+        far = pts[np.linalg.norm(pts - s[:2], axis=1) >= min_distance]
+        if not len(far):
+            raise ValueError(f"random_episodes: house {house.seed} has no reachable cell {min_distance} m from "
+                             f"{s[:2].round(2).tolist()}; lower min_distance")
+        targets[i] = far[rng.integers(len(far))]
+    eps = jax.vmap(make_episode, in_axes=(None, 0, 0))(scene, jnp.asarray(starts), jnp.asarray(targets))
+    return jax.tree_util.tree_map(lambda x: x[0], eps) if n is None else eps
+
+
+def stack(trees: Sequence):
+    """Pytrees of one structure (the SceneArrays of several houses, Episodes) stacked along a new
+    leading axis, for jax.vmap over it; a leaf whose shapes differ is named."""
+    trees = list(trees)
+    if not trees:
+        raise ValueError("stack: nothing to stack")
+    paths = jax.tree_util.tree_flatten_with_path(trees[0])[0]
+    shapes = [[np.shape(x) for x in jax.tree_util.tree_leaves(t)] for t in trees]
+    for i, sh in enumerate(shapes[1:], 1):
+        if len(sh) != len(shapes[0]):
+            raise ValueError(f"stack: item {i} is not of item 0's structure ({type(trees[i]).__name__})")
+        for (path, _), a, b in zip(paths, shapes[0], sh):
+            if a != b:
+                raise ValueError(f"stack: {jax.tree_util.keystr(path)} is {b} in item {i} but {a} in item 0 "
+                                 "(houses of different HouseConfigs or max_boxes?)")
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
 
 
 @flax.struct.dataclass

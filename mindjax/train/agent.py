@@ -108,10 +108,12 @@ class AgentConfig:
         return VARIANT_MODELS[self.variant]
 
     @classmethod
-    def create(cls, variant: str = "mind", *, vocab_size: int = 128, num_answers: int = 172, max_len: int = 16,
+    def create(cls, variant: str = "mind", *, vocab_size: int = QuestionConfig.vocab_size,
+               num_answers: int = QAConfig.num_answers, max_len: int = QuestionConfig.max_len,
                image_size: int = 64, size: str = "paper") -> "AgentConfig":
         """Consistent sub-configs for a variant. size="paper": the paper's sizes (VAE latent 128,
-        LSTM 512, 5 gaussians); size="small": narrow layers for tests and quick CPU runs."""
+        LSTM 512, 5 gaussians); size="small": narrow layers for tests and quick CPU runs. The
+        vocabularies default to the dataset's (mindjax.data.vocab)."""
         if variant not in VARIANTS:
             checks.bad(cls, "variant", f"must be one of {list(VARIANTS)}", variant)
         if size not in SIZES:

@@ -8,7 +8,8 @@ config class that stage's module declares. Every stage has `steps`, `batch_size`
 `grad_clip`, `log_every` and `checkpoint_every` (mindjax.train.stage.StageConfig).
 A bad value fails at construction with a message naming the field (e.g. `BCStageConfig.master_accuracy`).
 `--config FILE` is a JSON object of dotted overrides ({"a2c.entropy_coef": 0.01, "agent.size": "small"})
-or of nested sections ({"a2c": {"entropy_coef": 0.01}}).
+or of nested sections ({"a2c": {"entropy_coef": 0.01}}); `--set a2c.entropy_coef=0.01` (repeatable,
+`parse_set`) goes over it. An unknown field or a value of the wrong type is refused naming the field.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def _replace_path(obj, path: list[str], value, full: str):
     head = path[0]
     if not dataclasses.is_dataclass(obj) or head not in {f.name for f in dataclasses.fields(obj)}:
         known = [f.name for f in dataclasses.fields(obj)] if dataclasses.is_dataclass(obj) else []
-        raise ValueError(f"--config: unknown field {full!r} ({head!r} is not one of {known})")
+        raise ValueError(f"config field {full!r}: unknown ({head!r} is not one of {known})")
     cur = getattr(obj, head)
     if len(path) > 1:
         return dataclasses.replace(obj, **{head: _replace_path(cur, path[1:], value, full)})
@@ -57,11 +58,43 @@ def _replace_path(obj, path: list[str], value, full: str):
         for k, v in value.items():
             new = _replace_path(new, [k], v, f"{full}.{k}")
         return dataclasses.replace(obj, **{head: new})
-    if isinstance(cur, tuple) and isinstance(value, list):
-        value = tuple(value)
+    field = next(f for f in dataclasses.fields(obj) if f.name == head)
+    return dataclasses.replace(obj, **{head: _typed(cur, value, str(field.type), full)})
+
+
+def _typed(cur, value, annotation: str, full: str):
+    """`value` as the type of the field's current value `cur`: an int where a float stands, a list
+    where a tuple stands; a ValueError naming the field when the types disagree (a string for a
+    number, a number for a flag), so that a mistyped override fails before anything runs."""
+    if value is None and ("None" in annotation or "Optional" in annotation or cur is None):
+        return None
+    if cur is None:  # an optional field at its default: any value its own checks accept
+        return tuple(value) if isinstance(value, list) else value
+    if isinstance(cur, tuple) and isinstance(value, (list, tuple)):
+        return tuple(value)
     if isinstance(cur, float) and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    return dataclasses.replace(obj, **{head: value})
+        return float(value)
+    ok = isinstance(value, bool) if isinstance(cur, bool) else (
+        isinstance(value, type(cur)) and not (isinstance(value, bool) and not isinstance(cur, bool)))
+    if not ok:
+        raise ValueError(f"config field {full!r}: expects {type(cur).__name__} (like its default {cur!r}), "
+                         f"got {type(value).__name__} {value!r}")
+    return value
+
+
+def parse_set(items) -> dict:
+    """`--set key=value` items as overrides: the value read as JSON (1e-3, true, [\"progress\"],
+    null), else as a string (`--set agent.variant=pacman`)."""
+    out = {}
+    for item in items or ():
+        key, eq, raw = str(item).partition("=")
+        if not eq or not key.strip():
+            raise ValueError(f"--set {item!r}: expects KEY=VALUE, e.g. --set bc.lr=1e-3")
+        try:
+            out[key.strip()] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key.strip()] = raw
+    return out
 
 
 def flatten_overrides(overrides: Mapping[str, Any], prefix: str = "") -> dict:

@@ -26,7 +26,7 @@ import dataclasses
 import os
 import sys
 import time
-from typing import Callable, Optional
+from typing import Callable, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -41,12 +41,13 @@ from mindjax.train.checkpoint import Checkpoints, TrainState, check_finite, conf
 from mindjax.train.config import TrainConfig
 from mindjax.train.parallel import DataParallel
 from mindjax.train.programs import jitted_update, validation_score
-from mindjax.train.registry import STAGE_DEFS, STAGES
+from mindjax.train.registry import NAV_STAGES, STAGE_DEFS, STAGES
 from mindjax.train.restore import (
     frozen_params, initial_params, run_config, stage_checkpoint_config, template_state,
 )
 from mindjax.train.runs import RunDir, write_json_atomic
 from mindjax.train.stage import Stage, StageContext, Validation, make_optimizer
+from mindjax.train.tracking import Callback, Trackers, open_trackers, parse_trackers
 
 # the stream of the seed's key that initialises the trained models (the batches draw from their own)
 INIT_STREAM = 1
@@ -172,9 +173,11 @@ def guard(terms: dict, metrics: dict, step: int) -> None:
     check_finite({"grad_norm": metrics["grad_norm"]}, step)
 
 
-def train_stage(built: BuiltStage, quiet: bool = False) -> dict:
+def train_stage(built: BuiltStage, quiet: bool = False, callbacks: Sequence[Callback] = ()) -> dict:
     """Run `built`'s updates from `step0` to its budget (or its early stop): guard every loss term,
-    log, validate, checkpoint; then write and return the stage's summary entry."""
+    log, validate, checkpoint; then write and return the stage's summary entry. Each of `callbacks`
+    is called as `fn(step, metrics)` at every logged step (Brax's `progress_fn`), with what
+    metrics.jsonl gets as Python floats (mindjax.train.tracking's writers are such callbacks)."""
     b, stage, scfg, rd = built, built.stage, built.ctx.config, built.run
     state = b.state
     stopped = b.validating and bool(jax.device_get(state.extra.val.stopped))
@@ -199,7 +202,12 @@ def train_stage(built: BuiltStage, quiet: bool = False) -> dict:
             state = state.replace(params=state.extra.val.params)
         # LOG, CHECKPOINT
         if done % scfg.log_every == 0 or finish:
-            rd.log(done, {**metrics, **meter.read()}, stage.name)
+            logged = {**metrics, **meter.read()}
+            rd.log(done, logged, stage.name)
+            if callbacks:
+                scalars = {k: float(v) for k, v in logged.items() if np.ndim(v) == 0}
+                for fn in callbacks:
+                    fn(done, scalars)
             if bar is not None:
                 bar.set_postfix({stage.key_metric: f"{float(metrics[stage.key_metric]):.4g}"}, refresh=False)
         if done % scfg.checkpoint_every == 0 or finish:
@@ -216,14 +224,49 @@ def train_stage(built: BuiltStage, quiet: bool = False) -> dict:
 
 def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfig, seed: int = 0,
               steps: Optional[int] = None, quiet: bool = False, init_from: Optional[str] = None,
-              devices=None, cache_dir: Optional[str] = None) -> dict:
+              devices=None, cache_dir: Optional[str] = None, log: str | Sequence[str] = "jsonl",
+              callbacks: Sequence[Callback] = ()) -> dict:
     """Train one stage to `steps` updates (default: the stage config's), resuming the run's
     checkpoint of that stage when there is one: `build_stage`, then `train_stage`. Returns the
     stage's summary entry. `cache_dir`: keep the stage's frozen-input cache in files there
-    (mindjax.train.cache), not only in memory."""
+    (mindjax.train.cache), not only in memory. `log`: the metric writers beside metrics.jsonl
+    (mindjax.train.tracking: "tensorboard", "wandb"); with one, a navigation stage that finishes
+    also logs one test episode's pictures (mental images, GIF, top-down paths). `callbacks`: more
+    `fn(step, metrics)` for train_stage."""
+    names = parse_trackers(log)  # refused before anything is built or written
     with build_stage(stage_name, data, run, config, seed=seed, steps=steps, init_from=init_from, devices=devices,
                      cache_dir=cache_dir, quiet=quiet) as built:
-        return train_stage(built, quiet=quiet)
+        with open_trackers(names, built.run.path, stage_name, built.step0, config_to_dict(config)) as track:
+            entry = train_stage(built, quiet=quiet, callbacks=[track, *callbacks] if track.active else callbacks)
+            if track.active and stage_name in NAV_STAGES:
+                log_episode_pictures(track, built.run.path, stage_name, entry["final_step"])
+            return entry
+
+
+def log_episode_pictures(track: Trackers, run: str, nav_stage: str, step: int, question: Optional[int] = None,
+                         out_dir: Optional[str] = None, max_actions: Optional[int] = None) -> dict:
+    """The pictures of `viz episode` for a test question (default: the first with a T-10 spawn) of
+    the run's agent with the navigator of `nav_stage`, written to `out_dir` (default
+    RUN/pictures/<nav_stage>/) and sent to `track`: PNGs as images, the episode as an animated GIF.
+    Returns episode_pictures' result."""
+    import imageio.v3 as iio
+
+    from mindjax.eval.evaluate import EVAL_MAX_ACTIONS, load_agent
+    from mindjax.eval.pictures import episode_pictures
+
+    if question is None:
+        valid = np.flatnonzero(load_dataset(load_agent(run, nav_stage)[2]["data"])["test"].questions["spawn_valid"][:, 0])
+        if not len(valid):
+            raise ValueError(f"{run!r}: its dataset's test split has no question with a T-10 spawn to draw")
+        question = int(valid[0])
+    res = episode_pictures(run, question, out_dir or os.path.join(run, "pictures", nav_stage), nav_stage=nav_stage,
+                           max_actions=max_actions or EVAL_MAX_ACTIONS)
+    for name, path in sorted(res["files"].items()):
+        if path.endswith(".gif"):
+            track.gif(name, path, step)
+        else:
+            track.image(name, iio.imread(path), step)
+    return res
 
 
 # ----------------------------------------------------------------------------- the loop's parts
@@ -289,4 +332,4 @@ def _progress(total, initial, desc, quiet):
     return tqdm(total=total, initial=initial, desc=desc, unit="upd", dynamic_ncols=True, file=sys.stderr)
 
 
-__all__ = ["run_stage", "build_stage", "train_stage", "BuiltStage", "camera_for", "guard"]
+__all__ = ["run_stage", "build_stage", "train_stage", "log_episode_pictures", "BuiltStage", "camera_for", "guard"]

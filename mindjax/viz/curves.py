@@ -52,8 +52,10 @@ def _series(records, metric: str, stage: str | None) -> dict[str | None, tuple[n
 
 
 def plot_learning_curves(path: str, records, metrics, stage: str | None = None, title: str | None = None,
-                         smooth: int = 0) -> str:
-    """Plot metrics against training step, one subplot per metric.
+                         smooth: int = 0, per_stage: bool = False) -> str:
+    """Plot metrics against training step, one subplot per metric (per metric and stage with
+    `per_stage`: stages' losses are on scales of their own, a pixel-sum VAE loss beside a
+    cross-entropy). A panel whose values are all positive and span more than a decade has a log axis.
 
     records: a list of dicts as read from a run's metrics.jsonl (each with "step", "stage" and
     metric values, which may be None), giving one line per stage; or a dict run name -> such a list,
@@ -71,7 +73,9 @@ def plot_learning_curves(path: str, records, metrics, stage: str | None = None, 
             for st, (x, y) in series.items():
                 parts = [p for p in (run, st if run is None or len(series) > 1 else None) if p is not None]
                 lines.append(("/".join(map(str, parts)) or m, x, y))
-        if lines:
+        if lines and per_stage:
+            panels.extend((f"{label} {m}" if label != m else m, [(label, x, y)]) for label, x, y in lines)
+        elif lines:
             panels.append((m, lines))
     if not panels:
         raise ValueError(f"none of the metrics {metrics} has a numeric value in the records"
@@ -88,6 +92,9 @@ def plot_learning_curves(path: str, records, metrics, stage: str | None = None, 
             ax.plot(x, moving_average(y, smooth), color=col, lw=1.5, label=label)
         ax.set_title(m, fontsize=9)
         ax.set_xlabel("step")
+        values = np.concatenate([y for _, _, y in lines])
+        if values.size and values.min() > 0 and values.max() > 10 * values.min():
+            ax.set_yscale("log")
         ax.grid(alpha=0.3)
         if len(lines) > 1:
             ax.legend(fontsize=7)

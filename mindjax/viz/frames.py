@@ -17,15 +17,30 @@ def _upscale(frames: np.ndarray, scale: int) -> np.ndarray:
     return frames.repeat(scale, axis=-3).repeat(scale, axis=-2) if scale > 1 else frames
 
 
-def save_frame_strip(path: str, frames, columns: int = 10, scale: int = 2, every: int = 1) -> str:
-    """Write frames (T, H, W, 3) as a grid PNG, `columns` per row, keeping every `every`-th frame."""
-    f = _upscale(to_uint8(frames)[::every], scale)
+def save_frame_strip(path: str, frames, columns: int = 10, scale: int = 2, every: int = 1, actions=None,
+                     labels: bool = True) -> str:
+    """Write frames (T, H, W, 3) as a grid PNG, `columns` per row, keeping every `every`-th frame.
+    With `labels`, a band above each frame names its step ("t 12") and, given `actions` ((T,) or
+    (T-1,) action ids: the one taken at each frame), the action taken there."""
+    from mindjax.actions import ACTION_NAMES
+    from mindjax.viz.mental import BAND_H, _paste_text
+
+    keep = np.arange(0, len(frames), every)
+    f = _upscale(to_uint8(frames)[keep], scale)
     t, h, w, _ = f.shape
+    band = BAND_H if labels else 0
+    acts = None if actions is None else np.asarray(actions).reshape(-1)
     rows = -(-t // columns)
-    grid = np.full((rows * (h + 2), columns * (w + 2), 3), 255, np.uint8)
+    grid = np.full((rows * (band + h + 2), columns * (w + 2), 3), 255, np.uint8)
     for i in range(t):
         r, c = divmod(i, columns)
-        grid[r * (h + 2):r * (h + 2) + h, c * (w + 2):c * (w + 2) + w] = f[i]
+        y, x = r * (band + h + 2), c * (w + 2)
+        if labels:
+            step = int(keep[i])
+            name = ACTION_NAMES[int(acts[step])] if acts is not None and step < len(acts) and 0 <= acts[step] < len(
+                ACTION_NAMES) else ""
+            _paste_text(grid, f"t {step} {name.replace('_', ' ')}".strip(), y, x, band, w)
+        grid[y + band:y + band + h, x:x + w] = f[i]
     _write(path, grid)
     return path
 

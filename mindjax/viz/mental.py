@@ -25,19 +25,20 @@ ACTION_COLORS = np.array([[40, 170, 60], [40, 110, 220], [240, 150, 20], [210, 3
 
 
 @lru_cache(maxsize=256)
-def _text(s: str, width: int, height: int, fontsize: float = 8.0) -> np.ndarray:
-    """Black text centred on white, as a (height, width) uint8 image (255 = white)."""
+def _text(s: str, width: int, height: int, fontsize: float = 8.0, ha: str = "center") -> np.ndarray:
+    """Black text on white, centred (or, with ha="left", from the left edge), as a (height, width)
+    uint8 image (255 = white)."""
     fig = Figure(figsize=(width / 72.0, height / 72.0), dpi=72)
     canvas = FigureCanvasAgg(fig)
-    fig.text(0.5, 0.5, s, ha="center", va="center", fontsize=fontsize)
+    fig.text(0.5 if ha == "center" else 0.0, 0.5, s, ha=ha, va="center", fontsize=fontsize)
     canvas.draw()
     rgba = np.asarray(canvas.buffer_rgba())
     return rgba[:height, :width, :3].min(axis=-1)
 
 
-def _paste_text(img: np.ndarray, s: str, y: int, x: int, h: int, w: int):
+def _paste_text(img: np.ndarray, s: str, y: int, x: int, h: int, w: int, ha: str = "center"):
     if h > 0 and w > 0:
-        img[y:y + h, x:x + w] = np.minimum(img[y:y + h, x:x + w], _text(s, w, h)[..., None])
+        img[y:y + h, x:x + w] = np.minimum(img[y:y + h, x:x + w], _text(s, w, h, ha=ha)[..., None])
 
 
 def _check_pair(real, imagined) -> tuple[np.ndarray, np.ndarray]:

@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from mindjax.scenes.catalogue import ROOM_STYLES  # noqa: E402
+from mindjax.scenes.config import AGENT_TOP  # noqa: E402
 from mindjax.scenes.house import House  # noqa: E402
 
 
@@ -36,10 +37,15 @@ def plot_topdown(house: House, path: str | None = None, paths: dict[str, np.ndar
         ax.add_patch(mpatches.Rectangle((x0, y0), x1 - x0, y1 - y0, color=ROOM_STYLES[room.type].floor_rgb, alpha=0.45, lw=0))
         ax.text((x0 + x1) / 2, y1 - 0.25, room.type.replace("_", " "), ha="center", va="top", fontsize=8, weight="bold")
     order = np.argsort(house.box_center[:, 2] + house.box_half[:, 2])  # taller boxes drawn last
+    overhead = house.box_center[:, 2] - house.box_half[:, 2] >= AGENT_TOP  # clear above the agent: a door's lintel
     for i in order:
         c, h = house.box_center[i], house.box_half[i]
+        xy, w, d = (c[0] - h[0], c[1] - h[1]), 2 * h[0], 2 * h[1]
+        if overhead[i]:  # the doorway beneath stays open on the map, its lintel outlined
+            ax.add_patch(mpatches.Rectangle(xy, w, d, fill=False, ec=(0.25, 0.25, 0.25), lw=0.6, ls=":"))
+            continue
         color = (0.25, 0.25, 0.25) if house.box_is_wall[i] else tuple(house.box_rgba[i, :3])
-        ax.add_patch(mpatches.Rectangle((c[0] - h[0], c[1] - h[1]), 2 * h[0], 2 * h[1], color=color, lw=0.3,
+        ax.add_patch(mpatches.Rectangle(xy, w, d, color=color, lw=0.3,
                                         ec="k" if not house.box_is_wall[i] else None, alpha=1.0 if house.box_is_wall[i] else 0.85))
     if label_objects:
         for o in house.objects:
@@ -66,12 +72,12 @@ def plot_topdown(house: House, path: str | None = None, paths: dict[str, np.ndar
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title or f"house {house.seed}: {len(house.rooms)} rooms, {len(house.objects)} objects", fontsize=9)
-    if paths or target is not None:
-        ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    if paths or target is not None:  # beside the plan, where it covers no room label or path
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, framealpha=0.8, borderaxespad=0.0)
     fig.tight_layout()
     if path is not None:
         tmp = path + ".tmp.png"
-        fig.savefig(tmp)
+        fig.savefig(tmp, bbox_inches="tight")  # the legend stands beside the axes
         os.replace(tmp, path)
     plt.close(fig)
     return fig

@@ -1,0 +1,129 @@
+"""The shipped agents (mindjax.pretrained): each loads, and on the held-out tiny dataset (the test
+fixture is the tiny preset of seed 0, the one `eval --pretrained` makes) walks and answers exactly as
+the figures shipped with it say, better than the random walker behind the same answerer and than
+chance. The suite cannot retrain them; this is the guard that the shipped files and the code agree.
+Bad input: an unknown name lists the shipped ones; weights of another config, shape or damaged
+bytes are refused, naming what differs.
+
+Cost: an evaluation of every test question (43 x 3 levels) per agent and one of the random walker,
+the CLI's eval and one pictured episode: about 3 minutes cold."""
+
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from mindjax import load_pretrained
+from mindjax.cli import EXIT_REFUSED, main
+from mindjax.data import load_dataset
+from mindjax.eval.evaluate import evaluate
+from mindjax.pretrained import REFERENCE_FIELDS, WEIGHTS, available, manifest, reference_of
+
+NAMES = ("mind-small", "pacman-small")
+
+
+@pytest.fixture(scope="module")
+def evaluated(tiny):
+    ds = load_dataset(tiny)
+    out, walker = {}, None
+    for name in NAMES:
+        agent, params, info = load_pretrained(name)
+        fig = info["figures"]["data"]
+        assert (ds.config.preset, int(ds.manifest["seed"])) == (fig["preset"], fig["seed"])
+        if walker is None:  # the random walker reads no navigator: behind the shared answerer, once
+            walker = evaluate(agent, params, ds, split=fig["split"], driver="random")
+        out[name] = (info, evaluate(agent, params, ds, split=fig["split"]), walker)
+    assert manifest(NAMES[0])["models"]["qa"] == manifest(NAMES[1])["models"]["qa"]  # the answerer is shared
+    assert manifest(NAMES[0])["models"]["perception"] == manifest(NAMES[1])["models"]["perception"]
+    return out
+
+
+def test_the_shipped_dataset_is_the_one_the_code_generates(tiny):
+    from mindjax.pretrained import SHIPPED_DATA, tiny_dataset
+
+    with open(os.path.join(SHIPPED_DATA, "manifest.json")) as f:
+        shipped = json.load(f)
+    with open(os.path.join(tiny, "manifest.json")) as f:
+        made = json.load(f)  # the suite's own generation of the tiny preset, seed 0
+    assert shipped["files"] == made["files"] and shipped["config"] == made["config"] and shipped["seed"] == made["seed"]
+    assert tiny_dataset() == SHIPPED_DATA  # so eval --pretrained waits for no generation
+
+
+def test_the_shipped_agents_are_listed_and_an_unknown_name_lists_them(capsys):
+    assert set(NAMES) <= set(available())
+    with pytest.raises(ValueError, match="available: .*mind-small.*pacman-small"):
+        load_pretrained("mind-large")
+    assert main(["eval", "--pretrained", "mind-large"]) == EXIT_REFUSED
+    assert "mind-small" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_a_shipped_agent_does_what_its_figures_say(evaluated, name):
+    info, res, rnd = evaluated[name]
+    ref = manifest(name)["reference"]
+    got = reference_of(res)
+    for k in ("question", "level", "valid", "success", "accuracy", "episode_length"):
+        np.testing.assert_array_equal(got[k], ref[k], err_msg=k)
+    np.testing.assert_allclose(got["d_T"], ref["d_T"], atol=1e-3)
+    assert set(REFERENCE_FIELDS) == set(ref)
+    # better than chance and than the random walker behind the same answerer, on these houses
+    agent, walker = res["aggregate"]["all"], rnd["aggregate"]["all"]
+    shipped = info["figures"]
+    for k in ("d_T", "accuracy", "success"):  # the aggregates are the shipped ones too
+        assert agent[k] == pytest.approx(shipped["agent"]["all"][k], abs=1e-4), k
+        assert walker[k] == pytest.approx(shipped["random_walker"]["all"][k], abs=1e-4), k
+    chance = info["figures"]["agent"]["chance"]
+    assert agent["accuracy"] > chance + 0.05, (agent["accuracy"], chance)
+    assert agent["d_T"] < walker["d_T"], (agent["d_T"], walker["d_T"])
+    assert agent["accuracy"] > walker["accuracy"], (agent["accuracy"], walker["accuracy"])
+
+
+def test_eval_and_viz_of_a_shipped_agent(tiny, tmp_path):
+    out = tmp_path / "ev"
+    assert main(["eval", "--pretrained", "mind-small", "--data", tiny, "--limit", "4", "--out", str(out),
+                 "--quiet"]) == 0
+    (jf,) = [f for f in os.listdir(out / "eval") if f.endswith(".json")]
+    with open(out / "eval" / jf) as f:
+        r = json.load(f)
+    assert r["pretrained"] == "mind-small" and r["nav_stage"] == "a2c" and r["run"] is None
+    ds = load_dataset(tiny)
+    q = int(np.flatnonzero(ds["test"].questions["spawn_valid"][:, 0])[0])
+    pics = tmp_path / "pics"
+    assert main(["viz", "episode", "--pretrained", "mind-small", "--data", tiny, "--question", str(q),
+                 "--max-actions", "20", "--out", str(pics)]) == 0
+    assert {f"mental_images_q{q}.png", f"episode_q{q}.gif", f"topdown_q{q}.png"} <= set(os.listdir(pics))
+
+
+def _copy(tmp_path):
+    d = tmp_path / "weights"
+    shutil.copytree(WEIGHTS, d)
+    return str(d)
+
+
+def _edit(weights, name, fn):
+    path = os.path.join(weights, f"{name}.json")
+    with open(path) as f:
+        m = json.load(f)
+    fn(m)
+    with open(path, "w") as f:
+        json.dump(m, f)
+
+
+def test_weights_that_do_not_fit_the_code_are_refused_naming_what(tmp_path):
+    w = _copy(tmp_path)
+    _edit(w, "pacman-small", lambda m: m["agent"]["navigator"].update(retired_field=3))
+    with pytest.raises(ValueError, match=r"agent\.navigator\.retired_field"):
+        load_pretrained("pacman-small", weights=w)
+    w = _copy(tmp_path / "b")
+    _edit(w, "pacman-small", lambda m: m["agent"]["navigator"].update(hidden=33))
+    with pytest.raises(ValueError, match=r"parameter navigator\['\w+'\]\['\w+'\] is float32\(.+\) in the weights "
+                                         r"but float32\(.+\) in this code's model"):
+        load_pretrained("pacman-small", weights=w)
+    w = _copy(tmp_path / "c")
+    file = os.path.join(w, manifest("pacman-small")["models"]["navigator"])
+    with open(file, "r+b") as f:
+        f.truncate(100)
+    with pytest.raises(ValueError, match="damaged"):
+        load_pretrained("pacman-small", weights=w)
