@@ -11,6 +11,7 @@ interrupted-and-resumed run writes the same bytes as an uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
+import glob
 import json
 import os
 import pickle
@@ -260,8 +261,58 @@ def _init_worker(cfg_json, seed, partial, cache_dir):
 
 def _work(index):
     cfg, seed, partial = _WORKER["cfg"], _WORKER["seed"], _WORKER["partial"]
+    marker = _started_path(partial, index)
+    with open(marker, "w") as f:  # which worker holds the house: named if that worker dies
+        f.write(str(os.getpid()))
     _write_partial(partial, index, process_house(cfg, seed, index))
+    os.remove(marker)
     return index
+
+
+class WorkerLostError(RuntimeError):
+    """A generation worker died (killed, out of memory) before finishing its house; the houses
+    finished are kept and the same command resumes from them."""
+
+
+def _pooled(cfg, seed, partial, todo, workers):
+    """Yield each house of `todo` as a pool of `workers` processes finishes it. A worker that dies
+    breaks the pool (concurrent.futures notices a lost process, multiprocessing.Pool would wait
+    for its task forever): the other workers are stopped and WorkerLostError names the house(s)
+    the dead one held."""
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    import jax
+
+    cache = jax.config.jax_compilation_cache_dir
+    for old in glob.glob(os.path.join(partial, "house_*.started")):  # from a run that was itself killed
+        os.remove(old)
+    pool = cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
+                                  initargs=(cfg.to_json(), int(seed), partial, cache))
+    finished = False
+    try:
+        for fut in cf.as_completed([pool.submit(_work, i) for i in todo]):
+            try:
+                yield fut.result()
+            except cf.process.BrokenProcessPool:
+                lost = sorted(int(os.path.basename(p)[6:11]) for p in glob.glob(os.path.join(partial, "house_*.started"))
+                              if _read_partial(partial, int(os.path.basename(p)[6:11])) is None)
+                done = sum(_read_partial(partial, i) is not None for i in range(cfg.n_houses))
+                what = f"house {lost[0]}" if len(lost) == 1 else f"houses {lost}" if lost else "a house"
+                raise WorkerLostError(
+                    f"a generation worker died (killed or out of memory) while it made {what}; {done} of "
+                    f"{cfg.n_houses} houses are finished and kept in {partial}: run the same command again to "
+                    f"resume (fewer --workers if memory ran out)") from None
+        finished = True
+    finally:
+        if not finished:  # stopped early (a lost worker, Ctrl-C, stop_after): the houses in hand are dropped
+            for proc in list((pool._processes or {}).values()):
+                proc.terminate()
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _started_path(partial, index):
+    return os.path.join(partial, f"house_{index:05d}.started")
 
 
 def _partial_path(partial, index):
@@ -333,19 +384,16 @@ def generate(out: str, cfg: DataConfig, seed: int = 0, workers: int = 1, overwri
                 bar.close()
                 return {}
     elif todo:
-        import multiprocessing as mp
-
-        import jax
-
-        cache = jax.config.jax_compilation_cache_dir
-        with mp.get_context("spawn").Pool(workers, _init_worker, (cfg.to_json(), int(seed), partial, cache)) as pool:
-            for _ in pool.imap_unordered(_work, todo):
+        houses = _pooled(cfg, seed, partial, todo, workers)
+        try:
+            for _ in houses:
                 bar.update()
                 done_now += 1
                 if stop_after is not None and done_now >= stop_after:
-                    pool.terminate()
-                    bar.close()
                     return {}
+        finally:  # also on a lost worker or Ctrl-C: the pool's processes end before this returns
+            houses.close()
+            bar.close()
     bar.close()
     results = [_read_partial(partial, i) for i in range(cfg.n_houses)]
     if any(r is None for r in results):
