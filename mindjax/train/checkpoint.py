@@ -3,11 +3,13 @@
     TrainState                    params, opt_state, step, key: one pytree, what a jitted update maps
     Checkpoints(dir, config)      orbax `CheckpointManager`: save(state), restore_latest(template)
     CheckpointConfigError         a checkpoint written under another config (names the field)
+    CheckpointDamagedError        no intact checkpoint to resume from (names each damaged step and file)
     check_finite(losses, step)    NonFiniteLossError naming the step and the loss term
     params_sha256(tree)           sha256 over a pytree's leaves in a fixed order
 
 Typed PRNG keys are stored as their key data and re-wrapped on restore, so a restored state is
-bitwise the state that was saved.
+bitwise the state that was saved. Each step's folder also holds the size and sha256 of every file
+orbax wrote (FILES), so that a damaged or truncated file is named before orbax reads it.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import sys
 from typing import Any, Mapping, Optional, Sequence
 
 import flax.struct
@@ -125,6 +128,18 @@ class CheckpointConfigError(ValueError):
                          f"{', '.join(fields)} ({detail}); use another run folder or the same config")
 
 
+class CheckpointDamagedError(ValueError):
+    """No checkpoint of a stage can be read: `damaged` lists (step, [problem, ...]) newest first.
+    Nothing is moved or deleted."""
+
+    def __init__(self, directory: str, damaged: list, advice: Optional[str] = None):
+        self.damaged = damaged
+        what = "; ".join(f"step {step}: {_listed(problems)}" for step, problems in damaged)
+        advice = advice or ("no intact checkpoint to resume from; nothing was moved or deleted: restore the "
+                            "files, or move the step folders aside to start the stage afresh")
+        super().__init__(f"damaged checkpoint in {directory!r} ({what}): {advice}")
+
+
 # ----------------------------------------------------------------------------- NaN / inf guard
 
 class NonFiniteLossError(FloatingPointError):
@@ -194,8 +209,45 @@ def _abstract(tree):
     return jax.tree_util.tree_map(spec, _to_savable(tree))
 
 
+FILES = "mindjax_files.json"  # in each step's folder: {path: [size, sha256]} of the files orbax wrote
+
+
+def _sha256_file(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _file_table(folder: str) -> dict:
+    out = {}
+    for root, _, files in os.walk(folder):
+        for name in files:
+            path = os.path.join(root, name)
+            rel = os.path.relpath(path, folder)
+            if rel != FILES:
+                out[rel] = [os.path.getsize(path), _sha256_file(path)]
+    return out
+
+
+def _listed(problems: list[str], n: int = 3) -> str:
+    return ", ".join(problems[:n]) + (f" and {len(problems) - n} more" if len(problems) > n else "")
+
+
+def _move_aside(folder: str) -> str:
+    """Rename a step folder to `<step>.damaged` (`.damaged-2`, ... when taken): kept, out of orbax's view."""
+    target, n = f"{folder}.damaged", 1
+    while os.path.exists(target):
+        n += 1
+        target = f"{folder}.damaged-{n}"
+    os.rename(folder, target)
+    return target
+
+
 class Checkpoints:
-    """Orbax `CheckpointManager` over `<directory>/<step>/{state,config}`.
+    """Orbax `CheckpointManager` over `<directory>/<step>/{state,config}`; `writer`: the run's
+    writer, which removes a save's temporary folder left by a kill.
 
     Every checkpoint carries the run's resolved config; restoring one saved under a different
     config raises CheckpointConfigError naming the differing field. Saves are waited for (a
@@ -203,13 +255,17 @@ class Checkpoints:
     good checkpoint. A stage calls `check_finite(losses, step)` before `save`, so a NaN/inf step
     raises before it can be checkpointed and the last checkpoint on disk stays the last good one."""
 
-    def __init__(self, directory: str, config: Any, max_to_keep: Optional[int] = 3, save_interval_steps: int = 1):
+    def __init__(self, directory: str, config: Any, max_to_keep: Optional[int] = 3, save_interval_steps: int = 1,
+                 writer: bool = False):
         if max_to_keep is not None and (isinstance(max_to_keep, bool) or not isinstance(max_to_keep, int) or max_to_keep <= 0):
             raise ValueError(f"Checkpoints.max_to_keep: must be a positive integer or None (got {max_to_keep!r})")
         self.directory = os.path.abspath(directory)
         self.config = _normalised(config)
+        # the run's one writer (mindjax.train.runs: it holds the run folder's lock) removes the
+        # temporary folder of a save that a kill cut short; a reader leaves another run's folders alone
         options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, save_interval_steps=save_interval_steps,
-                                               create=True, enable_async_checkpointing=False)
+                                               create=True, enable_async_checkpointing=False,
+                                               cleanup_tmp_directories=writer)
         self.manager = ocp.CheckpointManager(self.directory, options=options, item_names=("state", "config"))
 
     def all_steps(self) -> list[int]:
@@ -224,7 +280,40 @@ class Checkpoints:
         saved = self.manager.save(step, args=ocp.args.Composite(
             state=ocp.args.StandardSave(_to_savable(state)), config=ocp.args.JsonSave(self.config)), force=force)
         self.manager.wait_until_finished()
+        if saved:
+            folder = self.step_dir(step)
+            table, tmp = _file_table(folder), os.path.join(folder, f".{FILES}.tmp")
+            with open(tmp, "w") as f:
+                json.dump(table, f, sort_keys=True)
+            os.replace(tmp, os.path.join(folder, FILES))
         return bool(saved)
+
+    def step_dir(self, step: int) -> str:
+        return os.path.join(self.directory, str(int(step)))
+
+    def damaged_files(self, step: int) -> list[str]:
+        """What differs in step `step`'s folder from the file table written when it was saved: each
+        file missing, truncated or changed, by its path in the folder; [] for an intact step (or one
+        saved without a table, which restore then reads as it is)."""
+        folder = self.step_dir(step)
+        table_path = os.path.join(folder, FILES)
+        if not os.path.exists(table_path):
+            return []
+        try:
+            with open(table_path) as f:
+                table = json.load(f)
+        except (OSError, ValueError):
+            return [f"{FILES} (unreadable)"]
+        problems = []
+        for rel, (size, digest) in sorted(table.items()):
+            path = os.path.join(folder, rel)
+            if not os.path.isfile(path):
+                problems.append(f"{rel} (missing)")
+            elif os.path.getsize(path) != size:
+                problems.append(f"{rel} ({os.path.getsize(path)} of {size} bytes)")
+            elif _sha256_file(path) != digest:
+                problems.append(f"{rel} (contents changed)")
+        return problems
 
     def saved_config(self, step: int) -> dict:
         return self.manager.restore(step, args=ocp.args.Composite(config=ocp.args.JsonRestore()))["config"]
@@ -249,12 +338,37 @@ class Checkpoints:
             state=ocp.args.StandardRestore(_abstract(template))))["state"]
         return _from_savable(restored, template)
 
-    def restore_latest(self, template: Any) -> tuple[Any, Optional[int]]:
-        """(state, step) of the latest checkpoint, or (template, None) when there is none yet."""
-        step = self.latest_step()
-        if step is None:
-            return template, None
-        return self.restore(template, step), step
+    def restore_latest(self, template: Any, name: str = "") -> tuple[Any, Optional[int]]:
+        """(state, step) of the newest intact checkpoint, or (template, None) when there is none yet.
+
+        A damaged step (a file missing, truncated or changed since it was saved, or one orbax cannot
+        read) is passed over for the newest intact one before it; once one is restored, the damaged
+        newer ones are moved aside (to `<step>.damaged`, so that the steps saved from here on take
+        their place) and a line on stderr names each (`name`: the stage), the files and the step
+        resumed from. CheckpointDamagedError when every step is damaged: nothing is moved then."""
+        damaged = []
+        for step in reversed(self.all_steps()):
+            problems = self.damaged_files(step)
+            if not problems:
+                try:
+                    state = self.restore(template, step)
+                except CheckpointConfigError:
+                    raise
+                except Exception as e:  # damage the file table cannot see (a step saved without one)
+                    problems = [f"unreadable: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"]
+                else:
+                    for bad, what in damaged:
+                        aside = _move_aside(self.step_dir(bad))
+                        print(f"mindjax: {name + ' ' if name else ''}checkpoint at step {bad} is damaged "
+                              f"({_listed(what)}): moved aside to {aside}; resuming from step {step}",
+                              file=sys.stderr)
+                    if damaged:  # the manager's view of the steps is of the folders before the move
+                        self.manager.reload()
+                    return state, step
+            damaged.append((step, problems))
+        if damaged:
+            raise CheckpointDamagedError(self.directory, damaged)
+        return template, None
 
     def close(self) -> None:
         self.manager.close()

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from typing import Optional
 
@@ -21,7 +22,9 @@ import jax
 from mindjax.data.storage import Dataset
 from mindjax.sim.camera import CameraConfig
 from mindjax.train.agent import Agent
-from mindjax.train.checkpoint import Checkpoints, TrainState, config_to_dict
+from mindjax.train.checkpoint import (
+    CheckpointConfigError, CheckpointDamagedError, Checkpoints, TrainState, config_to_dict,
+)
 from mindjax.train.config import TrainConfig
 from mindjax.train.registry import PRODUCERS, STAGE_DEFS
 from mindjax.train.runs import RunDir, dataset_fingerprint
@@ -33,8 +36,27 @@ class StageOrderError(RuntimeError):
 
 
 def run_config(cfg: TrainConfig, ds: Dataset) -> dict:
-    return {"agent": config_to_dict(cfg.agent), "dataset": {"fingerprint": dataset_fingerprint(ds),
-                                                             "preset": ds.config.preset}}
+    return {"agent": config_to_dict(cfg.agent), "dataset": run_config_dataset(ds)}
+
+
+def check_same_dataset(init_from: str, ds: Dataset) -> None:
+    """CheckpointConfigError naming `dataset.fingerprint` when the run folder `init_from` was
+    trained on another dataset than `ds` (its models would be frozen or fine-tuned on data they were
+    not made for); `--from-other-dataset` asks for that start explicitly."""
+    with open(os.path.join(init_from, "config.json")) as f:
+        theirs = json.load(f).get("dataset", {})
+    ours = run_config_dataset(ds)
+    diff = [f"dataset.{k}" for k in ("fingerprint",) if theirs.get(k) != ours[k]]
+    if diff:
+        detail = (f"dataset.fingerprint: --from has {theirs.get('fingerprint', '<absent>')!r} "
+                  f"(preset {theirs.get('preset', '?')!r}), this run has {ours['fingerprint']!r} "
+                  f"(preset {ours['preset']!r}, {ds.path!r})")
+        raise CheckpointConfigError(init_from, diff, detail + "; pass --from-other-dataset to start from it anyway",
+                                    what="--from")
+
+
+def run_config_dataset(ds: Dataset) -> dict:
+    return {"fingerprint": dataset_fingerprint(ds), "preset": ds.config.preset}
 
 
 def stage_checkpoint_config(cfg: TrainConfig, stage: str, seed: int) -> dict:
@@ -103,7 +125,19 @@ def load_stage_params(run_paths: list[str], stage: str, cfg: TrainConfig, camera
             saved = ck.saved_config(step).get("stage", {})
             scfg = dataclasses.replace(scfg, **{f: saved[f] for f in scfg.OPTIMIZER_FIELDS if f in saved})
             template = abstract_state(st, StageContext(Agent(cfg.agent), scfg, camera))
-            state = ck.restore(template, step, only=tuple(f"agent.{m}" for m in tuple(models) + st.agrees_with))
+            only = tuple(f"agent.{m}" for m in tuple(models) + st.agrees_with)
+            problems = ck.damaged_files(step)
+            if not problems:
+                try:
+                    state = ck.restore(template, step, only=only)
+                except CheckpointConfigError:
+                    raise
+                except Exception as e:  # damage the file table cannot see (a step saved without one)
+                    problems = [f"unreadable: {type(e).__name__}: {str(e).splitlines()[0][:200] if str(e) else ''}"]
+            if problems:
+                raise CheckpointDamagedError(ck.directory, [(step, problems)], (
+                    f"the finished {stage!r} stage's checkpoint is damaged: run `mindjax train {stage}` on "
+                    f"{path!r} again to redo its last updates from its newest intact step"))
         finally:
             ck.close()
         return {m: state.params[m] for m in models}
