@@ -13,13 +13,17 @@ demo) writes into a folder of its own, made by `fresh_run_dir`. `RunDir.open(pat
   - a folder holding a run with the same config is the same run, started again: it is resumed
     (`resumed` is True), so that the same command continues after a crash or a SIGKILL;
   - a folder holding a run with another config, or anything that is not a run, is refused.
+One process writes a run folder at a time: `RunDir.open` takes the platform's advisory lock on
+`<run>/.lock` (released by `close`, or by the OS when the process ends, even a killed one) and
+refuses a second process with RunLockedError naming the holder's process id.
 Non-finite metric values are written as null (strict JSON), never as NaN.
 """
 
 from __future__ import annotations
 
-import json
+import fcntl
 import hashlib
+import json
 import math
 import os
 import tempfile
@@ -38,6 +42,42 @@ CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 SUMMARY = "summary.json"
 CHECKPOINTS = "checkpoints"
+LOCK = ".lock"
+
+
+class RunLockedError(RuntimeError):
+    """Another process is writing the run folder."""
+
+
+_HELD: dict[str, list] = {}  # run folder -> [fd, holders in this process]: the lock is re-entrant within a process
+
+
+def _lock(path: str) -> None:
+    if path in _HELD:
+        _HELD[path][1] += 1
+        return
+    fd = os.open(os.path.join(path, LOCK), os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.read(fd, 32).decode(errors="replace").strip() or "unknown"
+        os.close(fd)
+        raise RunLockedError(f"run folder {path!r} is being written by another mindjax process (pid {holder}); "
+                             f"wait for it to end, or train into another run folder") from None
+    os.ftruncate(fd, 0)
+    os.write(fd, f"{os.getpid()}\n".encode())
+    _HELD[path] = [fd, 1]
+
+
+def _unlock(path: str) -> None:
+    held = _HELD.get(path)
+    if held is None:
+        return
+    held[1] -= 1
+    if held[1] == 0:
+        fcntl.flock(held[0], fcntl.LOCK_UN)
+        os.close(held[0])
+        del _HELD[path]
 
 
 def dataset_fingerprint(ds) -> str:
@@ -75,6 +115,10 @@ def write_json_atomic(path: str, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+def _busy(path: str) -> bool:
+    return os.path.exists(path) and (not os.path.isdir(path) or bool(set(os.listdir(path)) - {LOCK}))
+
+
 def fresh_run_dir(path: str, explicit: bool) -> str:
     """Create and return a new, empty run folder.
 
@@ -82,16 +126,13 @@ def fresh_run_dir(path: str, explicit: bool) -> str:
     otherwise: nothing on disk is overwritten). With a default path, a busy
     folder is left alone and `<path>-2`, `<path>-3`, ... is used instead.
     """
-    def busy(p):
-        return os.path.exists(p) and (not os.path.isdir(p) or os.listdir(p))
-
     if explicit:
-        if busy(path):
+        if _busy(path):
             raise FileExistsError(f"run folder {path!r} already exists and is not empty; choose another --out")
         os.makedirs(path, exist_ok=True)
         return path
     candidate, n = path, 1
-    while busy(candidate):
+    while _busy(candidate):
         n += 1
         candidate = f"{path}-{n}"
     os.makedirs(candidate, exist_ok=True)
@@ -104,6 +145,7 @@ class RunDir:
         self.config = config  # JSON-normalised
         self.resumed = resumed
         self._t0 = time.monotonic()
+        self._closed = False
 
     @classmethod
     def open(cls, path: str, config: Any) -> "RunDir":
@@ -111,17 +153,29 @@ class RunDir:
         path = os.path.abspath(path)
         cfg = _normalised(config)
         cfg_path = os.path.join(path, CONFIG)
-        if os.path.isfile(cfg_path):
-            with open(cfg_path) as f:
-                saved = json.load(f)
-            diff = config_differences(saved, cfg)
-            if diff:
-                detail = describe_differences(saved, cfg, diff, labels=("the run there", "this command"))
-                raise CheckpointConfigError(path, diff, detail, what="the run folder")
-            return cls(path, cfg, resumed=True)
-        fresh_run_dir(path, explicit=True)  # refuses a busy folder that is not a run
-        write_json_atomic(cfg_path, cfg)
-        return cls(path, cfg, resumed=False)
+        if not os.path.isfile(cfg_path):
+            fresh_run_dir(path, explicit=True)  # refuses a busy folder that is not a run
+        _lock(path)
+        try:
+            if os.path.isfile(cfg_path):
+                with open(cfg_path) as f:
+                    saved = json.load(f)
+                diff = config_differences(saved, cfg)
+                if diff:
+                    detail = describe_differences(saved, cfg, diff, labels=("the run there", "this command"))
+                    raise CheckpointConfigError(path, diff, detail, what="the run folder")
+                return cls(path, cfg, resumed=True)
+            write_json_atomic(cfg_path, cfg)
+            return cls(path, cfg, resumed=False)
+        except BaseException:
+            _unlock(path)
+            raise
+
+    def close(self) -> None:
+        """Release the run folder's lock (once per `open`)."""
+        if not self._closed:
+            self._closed = True
+            _unlock(self.path)
 
     # ------------------------------------------------------------------ files
     @property
