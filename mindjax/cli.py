@@ -198,7 +198,8 @@ def cmd_train(args) -> int:
     initialize_distributed()
     cfg = _train_config(args)
     entry = run_stage(args.stage, args.data, args.run, cfg, seed=args.seed, steps=args.steps, quiet=args.quiet,
-                      init_from=args.init_from, cache_dir=args.cache_dir, log=args.log)
+                      init_from=args.init_from, cache_dir=args.cache_dir, log=args.log,
+                      from_other_dataset=args.from_other_dataset)
     print(json.dumps({"stage": args.stage, "run": os.path.abspath(args.run), **{k: entry[k] for k in (
         "final_step", "final_losses", "wall_time_s", "params_sha256")}}, sort_keys=True))
     return 0
@@ -351,8 +352,9 @@ def cmd_quickstart(args) -> int:
 
 
 # exit statuses: distinct for a usage error (argparse's own), a refused run (bad input, named; nothing
-# written) and a run that failed once started (a non-finite loss: the last checkpoint is the last good one)
-EXIT_OK, EXIT_USAGE, EXIT_REFUSED, EXIT_FAILED = 0, 2, 3, 4
+# written), a run that failed once started (a non-finite loss: the last checkpoint is the last good
+# one; a lost generation worker) and one stopped by Ctrl-C (128 + SIGINT, the shells' convention)
+EXIT_OK, EXIT_USAGE, EXIT_REFUSED, EXIT_FAILED, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
 
 
 class _Help(argparse.RawDescriptionHelpFormatter):
@@ -424,7 +426,10 @@ def _parser() -> argparse.ArgumentParser:
                          "(the value read as JSON, else as a string)")
     tr.add_argument("--variant", default=None, choices=list(VARIANTS), help="default: the run's, else mind")
     tr.add_argument("--size", default=None, choices=list(SIZES), help="model sizes (default: the run's, else paper)")
-    tr.add_argument("--from", dest="init_from", default=None, help="run folder to take finished earlier stages from")
+    tr.add_argument("--from", dest="init_from", default=None,
+                    help="run folder to take finished earlier stages from (trained on the same dataset)")
+    tr.add_argument("--from-other-dataset", action="store_true",
+                    help="accept a --from run trained on another dataset (its fingerprint differs)")
     tr.add_argument("--log", default="jsonl", metavar="WRITERS",
                     help=f"comma-separated metric writers out of {', '.join(TRACKERS)}; RUN/metrics.jsonl is "
                          "always written (resume reads it); tensorboard writes RUN/tensorboard/, wandb a W&B "
@@ -522,15 +527,27 @@ def main(argv=None) -> int:
     if getattr(args, "workers", 1) <= 0:
         parser.error("--workers must be positive")
     enable_compilation_cache()
+    from mindjax.data.generate import WorkerLostError
     from mindjax.train.checkpoint import NonFiniteLossError
+    from mindjax.train.loop import TrainingInterrupted
     from mindjax.train.restore import StageOrderError
+    from mindjax.train.runs import RunLockedError
 
     try:
         return args.func(args)
-    except NonFiniteLossError as e:
+    except TrainingInterrupted as e:
+        print(f"mindjax {args.command}: interrupted: {e}; run the same command to resume", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except KeyboardInterrupt:
+        what = ("; run the same command to resume" if args.func is cmd_train else
+                "; the finished houses are kept: run the same command to resume" if args.func is cmd_data_generate
+                else "")
+        print(f"\nmindjax {args.command}: interrupted{what}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except (NonFiniteLossError, WorkerLostError) as e:
         print(f"mindjax {args.command}: failed: {e}", file=sys.stderr)
         return EXIT_FAILED
-    except (FileExistsError, ValueError, StageOrderError) as e:
+    except (FileExistsError, ValueError, StageOrderError, RunLockedError) as e:
         # DatasetError and CheckpointConfigError are ValueErrors: their messages name the file / field
         print(f"mindjax {args.command}: error: {e}", file=sys.stderr)
         return EXIT_REFUSED

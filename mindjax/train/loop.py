@@ -22,9 +22,12 @@ agree with and where frozen models come from (`mindjax.train.restore`), the comp
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
+import signal
 import sys
+import threading
 import time
 from typing import Callable, Optional, Sequence
 
@@ -43,7 +46,7 @@ from mindjax.train.parallel import DataParallel
 from mindjax.train.programs import jitted_update, validation_score
 from mindjax.train.registry import NAV_STAGES, STAGE_DEFS, STAGES
 from mindjax.train.restore import (
-    frozen_params, initial_params, run_config, stage_checkpoint_config, template_state,
+    check_same_dataset, frozen_params, initial_params, run_config, stage_checkpoint_config, template_state,
 )
 from mindjax.train.runs import RunDir, write_json_atomic
 from mindjax.train.stage import Stage, StageContext, Validation, make_optimizer
@@ -89,20 +92,28 @@ class BuiltStage:
     def __enter__(self):
         return self
 
-    def __exit__(self, *exc):  # (without `with`: built.checkpoints.close())
-        self.checkpoints.close()
+    def __exit__(self, *exc):  # (without `with`: built.close())
+        self.close()
+
+    def close(self) -> None:
+        """Close the stage's checkpoint manager and release the run folder's lock."""
+        try:
+            self.checkpoints.close()
+        finally:
+            self.run.close()
 
 
 # ----------------------------------------------------------------------------- setting up
 
 def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfig, seed: int = 0,
                 steps: Optional[int] = None, init_from: Optional[str] = None, devices=None,
-                cache_dir: Optional[str] = None, quiet: bool = True) -> BuiltStage:
+                cache_dir: Optional[str] = None, quiet: bool = True, from_other_dataset: bool = False) -> BuiltStage:
     """Set up stage `stage_name` in run folder `run` (created, or checked against this config): its
     frozen models from the finished stages of the run (or of `init_from`), its initial state (from
     the stage it starts from, then resumed from its last checkpoint), its jitted update and its
     batches (with the frozen-input cache built, kept in files under `cache_dir` if given).
-    `steps` overrides the stage config's budget."""
+    `steps` overrides the stage config's budget. `init_from` must have been trained on the same
+    dataset (its fingerprint) unless `from_other_dataset`."""
     if stage_name not in STAGE_DEFS:
         raise ValueError(f"unknown stage {stage_name!r}; stages: {list(STAGES)}")
     stage = STAGE_DEFS[stage_name]
@@ -113,21 +124,24 @@ def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainCon
         config = dataclasses.replace(config, **{stage_name: dataclasses.replace(config.stage(stage_name), steps=steps)})
     scfg = config.stage(stage_name)
     ds = data if isinstance(data, Dataset) else load_dataset(data)
+    if init_from and not from_other_dataset:
+        check_same_dataset(init_from, ds)
     rd = RunDir.open(run, run_config(config, ds))
-    camera = camera_for(config.agent)
-    ctx = StageContext(Agent(config.agent), scfg, camera, path_length=int(ds.config.max_actions))
-    dp = DataParallel(devices)
-    dp.check_batch_size(scfg.batch_size, f"{type(scfg).__name__}.batch_size")
-
-    frozen = dp.replicate(frozen_params(stage, config, camera, rd.path, init_from))
-    state = template_state(stage, ctx, jax.random.fold_in(jax.random.key(seed), INIT_STREAM))
-    if stage.init_from:
-        start = initial_params(stage, config, camera, rd.path, init_from)
-        state = TrainState.create(start, make_optimizer(scfg), state.key, extra=state.extra)
-    ck = Checkpoints(os.path.join(rd.checkpoint_dir, stage_name), stage_checkpoint_config(config, stage_name, seed),
-                     max_to_keep=2)
+    ck = None
     try:
-        state, step0 = ck.restore_latest(state)
+        camera = camera_for(config.agent)
+        ctx = StageContext(Agent(config.agent), scfg, camera, path_length=int(ds.config.max_actions))
+        dp = DataParallel(devices)
+        dp.check_batch_size(scfg.batch_size, f"{type(scfg).__name__}.batch_size")
+
+        frozen = dp.replicate(frozen_params(stage, config, camera, rd.path, init_from))
+        state = template_state(stage, ctx, jax.random.fold_in(jax.random.key(seed), INIT_STREAM))
+        if stage.init_from:
+            start = initial_params(stage, config, camera, rd.path, init_from)
+            state = TrainState.create(start, make_optimizer(scfg), state.key, extra=state.extra)
+        ck = Checkpoints(os.path.join(rd.checkpoint_dir, stage_name),
+                         stage_checkpoint_config(config, stage_name, seed), max_to_keep=2, writer=True)
+        state, step0 = ck.restore_latest(state, name=stage_name)
         step0 = int(step0 or 0)
         # the stage's resolved config, as this command runs it (the budget may grow between
         # commands), once its checkpoint has accepted it: a refused start leaves the run as it was
@@ -144,7 +158,11 @@ def build_stage(stage_name: str, data: str | Dataset, run: str, config: TrainCon
                 if d is not None:
                     d.cache = build_cache(stage, ctx, frozen, d, progress=not quiet, directory=cache_dir)
     except BaseException:
-        ck.close()
+        try:
+            if ck is not None:
+                ck.close()
+        finally:
+            rd.close()
         raise
     return BuiltStage(stage=stage, ctx=ctx, config=config, seed=int(seed), state=state, step0=step0, frozen=frozen,
                       update=update, batches=batches, val_batches=val_batches, run=rd, checkpoints=ck, dp=dp,
@@ -173,11 +191,52 @@ def guard(terms: dict, metrics: dict, step: int) -> None:
     check_finite({"grad_norm": metrics["grad_norm"]}, step)
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped a stage at an update boundary, its checkpoint written: `stage`, `step` (the
+    updates done, the checkpoint's step), `steps` (the budget), `checkpoint` (the folder)."""
+
+    def __init__(self, stage: str, step: int, steps: int, checkpoint: str):
+        self.stage, self.step, self.steps, self.checkpoint = stage, step, steps, checkpoint
+        super().__init__(f"stage {stage!r} stopped at update {step} of {steps}, its checkpoint saved in {checkpoint}")
+
+
+@contextlib.contextmanager
+def _stop_at_update_boundary(quiet: bool):
+    """While training: the first Ctrl-C (SIGINT) asks the loop to stop after the update running
+    (`asked["stop"]`), so that it ends with a checkpoint and no save is cut short; a second one
+    raises KeyboardInterrupt at once. Only the main thread can take signals: elsewhere Ctrl-C is
+    Python's own."""
+    asked = {"stop": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield asked
+        return
+
+    def handler(signum, frame):
+        if asked["stop"]:
+            raise KeyboardInterrupt
+        asked["stop"] = True
+        if not quiet:
+            print("\nmindjax: stopping after this update (Ctrl-C again to stop at once)", file=sys.stderr)
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield asked
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def train_stage(built: BuiltStage, quiet: bool = False, callbacks: Sequence[Callback] = ()) -> dict:
     """Run `built`'s updates from `step0` to its budget (or its early stop): guard every loss term,
     log, validate, checkpoint; then write and return the stage's summary entry. Each of `callbacks`
     is called as `fn(step, metrics)` at every logged step (Brax's `progress_fn`), with what
-    metrics.jsonl gets as Python floats (mindjax.train.tracking's writers are such callbacks)."""
+    metrics.jsonl gets as Python floats (mindjax.train.tracking's writers are such callbacks).
+    Ctrl-C stops it after the update running, with a checkpoint of that step, raising
+    TrainingInterrupted (the same call resumes from there, as after a kill)."""
+    with _stop_at_update_boundary(quiet) as asked:
+        return _train_loop(built, quiet, callbacks, asked)
+
+
+def _train_loop(built: BuiltStage, quiet: bool, callbacks: Sequence[Callback], asked: dict) -> dict:
     b, stage, scfg, rd = built, built.stage, built.ctx.config, built.run
     state = b.state
     stopped = b.validating and bool(jax.device_get(state.extra.val.stopped))
@@ -210,12 +269,17 @@ def train_stage(built: BuiltStage, quiet: bool = False, callbacks: Sequence[Call
                     fn(done, scalars)
             if bar is not None:
                 bar.set_postfix({stage.key_metric: f"{float(metrics[stage.key_metric]):.4g}"}, refresh=False)
-        if done % scfg.checkpoint_every == 0 or finish:
+        if done % scfg.checkpoint_every == 0 or finish or asked["stop"]:
             b.checkpoints.save(state, step=done)
         if bar is not None:
             bar.update(1)
         if stopped:
             break
+        if asked["stop"] and not finish:
+            if bar is not None:
+                bar.close()
+            b.state = state
+            raise TrainingInterrupted(stage.name, done, scfg.steps, b.checkpoints.directory)
     if bar is not None:
         bar.close()
     b.state = state
@@ -225,17 +289,17 @@ def train_stage(built: BuiltStage, quiet: bool = False, callbacks: Sequence[Call
 def run_stage(stage_name: str, data: str | Dataset, run: str, config: TrainConfig, seed: int = 0,
               steps: Optional[int] = None, quiet: bool = False, init_from: Optional[str] = None,
               devices=None, cache_dir: Optional[str] = None, log: str | Sequence[str] = "jsonl",
-              callbacks: Sequence[Callback] = ()) -> dict:
+              callbacks: Sequence[Callback] = (), from_other_dataset: bool = False) -> dict:
     """Train one stage to `steps` updates (default: the stage config's), resuming the run's
     checkpoint of that stage when there is one: `build_stage`, then `train_stage`. Returns the
     stage's summary entry. `cache_dir`: keep the stage's frozen-input cache in files there
     (mindjax.train.cache), not only in memory. `log`: the metric writers beside metrics.jsonl
     (mindjax.train.tracking: "tensorboard", "wandb"); with one, a navigation stage that finishes
     also logs one test episode's pictures (mental images, GIF, top-down paths). `callbacks`: more
-    `fn(step, metrics)` for train_stage."""
+    `fn(step, metrics)` for train_stage. `from_other_dataset`: as in build_stage."""
     names = parse_trackers(log)  # refused before anything is built or written
     with build_stage(stage_name, data, run, config, seed=seed, steps=steps, init_from=init_from, devices=devices,
-                     cache_dir=cache_dir, quiet=quiet) as built:
+                     cache_dir=cache_dir, quiet=quiet, from_other_dataset=from_other_dataset) as built:
         with open_trackers(names, built.run.path, stage_name, built.step0, config_to_dict(config)) as track:
             entry = train_stage(built, quiet=quiet, callbacks=[track, *callbacks] if track.active else callbacks)
             if track.active and stage_name in NAV_STAGES:
@@ -332,4 +396,5 @@ def _progress(total, initial, desc, quiet):
     return tqdm(total=total, initial=initial, desc=desc, unit="upd", dynamic_ncols=True, file=sys.stderr)
 
 
-__all__ = ["run_stage", "build_stage", "train_stage", "log_episode_pictures", "BuiltStage", "camera_for", "guard"]
+__all__ = ["run_stage", "build_stage", "train_stage", "log_episode_pictures", "BuiltStage", "TrainingInterrupted",
+           "camera_for", "guard"]
