@@ -41,8 +41,14 @@ def test_expert_reaches_the_target_and_stops(setup, expert_result):
     agg = expert_result["aggregate"]["T-10"]
     assert agg["n"] + agg["n_invalid"] == N_QUESTIONS
     assert agg["stop"] == 1.0
-    assert agg["d_T"] < 0.3
     assert agg["d_delta"] > 0
+    # every episode ends on the target viewpoint: within the distance grid's resolution (its cells
+    # are 0.1 m: d_T up to 0.099 m is measured here), under half a forward step, so that an expert
+    # stopping one forward short (0.25 m) fails; and at T-10 it needs its 10 actions and the stop
+    ends = [e for e in expert_result["episodes"] if e["valid"]]
+    assert max(e["d_T"] for e in ends) < 0.125, sorted(e["d_T"] for e in ends)[-3:]
+    assert min(e["episode_length"] for e in ends) >= 11
+    assert all(e["success"] == 1.0 and e["spl"] > 0 for e in ends)
     # the expert ends at the target viewpoint: in the question's room where that viewpoint is (some
     # datasets' viewpoints lie just past a doorway, in the next room: r_T is then 0 for the oracle too)
     q, sc = setup[0]["test"].questions, setup[0]["test"].scenes

@@ -128,8 +128,29 @@ def test_episode_paths(tmp_path, house):
     expert = np.concatenate([pts[:20], np.zeros((20, 1))], 1)
     agents = {"PACMAN": pts[5:25], "MIND": pts[:18] + 0.05}
     p = tmp_path / "fig7.png"
-    plot_episode_paths(house, str(p), expert=expert, agents=agents, target=pts[19], title="fig 7")
-    assert iio.imread(p).ndim == 3
+    fig = plot_episode_paths(house, str(p), expert=expert, agents=agents, target=pts[19], title="fig 7")
+    # each path is drawn through its own points, and in its colour at those points of the picture
+    import matplotlib.colors as mcolors
+
+    ax = fig.axes[0]
+    lines = {ln.get_label(): ln for ln in ax.lines}
+    for name, pose in {"expert": expert, **agents}.items():
+        np.testing.assert_allclose(lines[name].get_xydata(), np.asarray(pose)[:, :2])
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    agg = FigureCanvasAgg(fig)  # the figure as drawn, in the pixels ax.transData maps to
+    agg.draw()
+    canvas = np.asarray(agg.buffer_rgba())[..., :3].astype(int)
+    for name in agents:  # solid lines (the expert's is dashed: its points may fall in a gap)
+        colour = np.array(mcolors.to_rgb(lines[name].get_color())) * 255
+        px = ax.transData.transform(np.asarray(agents[name])[:, :2])
+        near = 0
+        for x, y in px:
+            r, c = int(round(canvas.shape[0] - y)), int(round(x))
+            patch = canvas[max(r - 2, 0):r + 3, max(c - 2, 0):c + 3]
+            near += np.abs(patch - colour).sum(-1).min() < 90
+        assert near >= 0.8 * len(px), (name, near, len(px))
+    assert iio.imread(p)[..., :3].std() > 10
     plot_topdown(house, str(tmp_path / "plain.png"), paths={"expert": expert})  # unchanged call still works
     assert (tmp_path / "plain.png").exists() and not list(tmp_path.glob("*.tmp.png"))
 
@@ -164,7 +185,8 @@ def _records(stages=("bc", "a2c")):
 
 def test_learning_curves(tmp_path):
     p = plot_learning_curves(str(tmp_path / "c.png"), _records(), ["loss", "acc", "missing"], smooth=3)
-    assert iio.imread(p).ndim == 3
+    img = iio.imread(p)
+    assert img.ndim == 3 and img[..., :3].std() > 10  # curves and axes drawn, not a blank canvas
     p = plot_learning_curves(str(tmp_path / "s.png"), _records(), "loss", stage="a2c", title="a2c")
     assert iio.imread(p).ndim == 3
     runs = {"MIND": _records(), "PACMAN": _records(("a2c",))}
