@@ -95,7 +95,8 @@ def test_no_intact_step_is_refused_naming_each_and_nothing_moves(tmp_path):
         with pytest.raises(CheckpointDamagedError) as e:
             ck.restore_latest(_state(0.0), name="vae")
     msg = str(e.value)
-    assert folder in msg and "step 2: state/" in msg and "step 1: config/metadata (contents changed)" in msg
+    # the config item is read field by field, not hashed: one that no longer parses is unreadable
+    assert folder in msg and "step 2: state/" in msg and "step 1: unreadable" in msg
     assert [s for s, _ in e.value.damaged] == [2, 1]
     assert _snapshot(folder) == before
 

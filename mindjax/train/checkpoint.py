@@ -210,6 +210,14 @@ def _abstract(tree):
 
 
 FILES = "mindjax_files.json"  # in each step's folder: {path: [size, sha256]} of the files orbax wrote
+# the `config` item is left out of the table: it is read and compared field by field, so that a
+# checkpoint of another config is named by the differing field (CheckpointConfigError), and one
+# that cannot be parsed is reported as unreadable
+_UNHASHED = ("config",)
+
+
+def _hashed(rel: str) -> bool:
+    return rel != FILES and rel.split(os.sep, 1)[0] not in _UNHASHED
 
 
 def _sha256_file(path: str) -> str:
@@ -226,7 +234,7 @@ def _file_table(folder: str) -> dict:
         for name in files:
             path = os.path.join(root, name)
             rel = os.path.relpath(path, folder)
-            if rel != FILES:
+            if _hashed(rel):
                 out[rel] = [os.path.getsize(path), _sha256_file(path)]
     return out
 
@@ -306,6 +314,8 @@ class Checkpoints:
             return [f"{FILES} (unreadable)"]
         problems = []
         for rel, (size, digest) in sorted(table.items()):
+            if not _hashed(rel):
+                continue
             path = os.path.join(folder, rel)
             if not os.path.isfile(path):
                 problems.append(f"{rel} (missing)")
