@@ -1,6 +1,8 @@
 """What the fixture run's models learned, measured on held-out data (the tiny dataset's val split:
 houses no training batch came from) against the naive answer each could have learned instead:
 
+- the perception model's semantic and depth heads beat, on val frames, the per-pixel constant
+  predictor fitted to train frames (the majority class and the mean depth of each pixel);
 - the VAE reconstructs val frames better than the mean training frame does (a collapsed VAE draws
   the mean image);
 - the imagery model predicts the code k actions ahead better than copying the present code;
@@ -21,6 +23,7 @@ import pytest
 import train_helpers as th
 from mindjax.data import load_dataset
 from mindjax.models import imagery as imagery_lib
+from mindjax.models import observation, semantic_labels
 from mindjax.train import bc, imagery
 from mindjax.train.agent import Agent
 from mindjax.train.batches import BatchSampler
@@ -56,6 +59,44 @@ def _path_frames(ds, split, camera, every=4, n_batches=2):
         keep = (t[None] <= np.asarray(n_actions(b))[:, None]) & np.asarray(b.valid)[:, None]
         out.append(rgb[keep])
     return np.concatenate(out)
+
+
+def _path_views(ds, split, camera, every=4, n_batches=2):
+    """(rgb, depth, semantic labels) at every `every`-th pose of the expert paths of a few batches."""
+    def views(scene, poses, box_class):
+        f = render_poses(scene, poses, camera)
+        return f.rgb, f.depth, jax.vmap(semantic_labels)(f.segmentation, box_class)
+
+    views = jax.jit(views)
+    out = []
+    sampler = BatchSampler(ds, 16, 0, split=split, box_class=True)
+    for i in range(n_batches):
+        batch = sampler.batch_at(i)
+        b = batch.questions
+        t = np.arange(0, b.poses.shape[1], every)
+        got = [np.asarray(x) for x in views(b.scene, b.poses[:, t], batch.box_class)]
+        keep = (t[None] <= np.asarray(n_actions(b))[:, None]) & np.asarray(b.valid)[:, None]
+        out.append([x[keep] for x in got])
+    return [np.concatenate(x) for x in zip(*out)]
+
+
+def test_perception_heads_beat_the_per_pixel_constant_on_held_out_frames(learned):
+    ds, cfg, agent, camera, params = learned
+    (_, train_depth, train_sem), (rgb, depth, sem) = (_path_views(ds, s, camera) for s in ("train", "val"))
+    assert len(rgb) > 200
+    pc = agent.perception.config
+    out = jax.jit(lambda p, r, d: agent.perception.predict(p, observation(r, d, pc)))(params["perception"], rgb, depth)
+    classes = int(out["semantic_logits"].shape[-1])
+    majority = np.apply_along_axis(lambda x: np.bincount(x, minlength=classes).argmax(), 0, train_sem)
+    acc = float(np.mean(np.asarray(out["semantic_logits"]).argmax(-1) == sem))
+    const_acc = float(np.mean(majority[None] == sem))
+    err = float(np.mean((np.asarray(out["depth"]) - depth) ** 2))
+    const_err = float(np.mean((train_depth.mean(0)[None] - depth) ** 2))
+    # measured: accuracy 0.81 against the constant's 0.74, depth error 0.61 of the constant's (200
+    # updates of 16 frames); 40 updates of 4 frames: 0.73 (the global majority class everywhere)
+    # and 1.4 times the constant's error
+    assert acc > const_acc + 0.03, (acc, const_acc)
+    assert err < 0.8 * const_err, (err, const_err)
 
 
 def test_vae_reconstructs_held_out_frames_better_than_the_mean_frame(learned):

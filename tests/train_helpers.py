@@ -20,8 +20,9 @@ SMALL = {"agent.size": "small", "bc.window": 12, "a2c.max_actions": 12, "reinfor
 # The stages whose held-out quality the suite checks train long enough to show it
 # (tests/test_learning.py): qa, bc and imagery on frozen inputs computed once (mindjax.train.cache,
 # FIXTURE_CACHE), so that their updates cost little; the vae renders its frames (one per question
-# per update).
-RUN_STEPS = {"perception": 40, "vae": 300, "imagery": 200, "qa": 400, "bc": 200, "a2c": 6, "reinforce": 6,
+# per update), perception too (FIXTURE_PERCEPTION: 200 updates of 16 frames; 100 updates, or 40 of
+# 4, leave its heads at the per-pixel constant's level on val frames).
+RUN_STEPS = {"perception": 200, "vae": 300, "imagery": 200, "qa": 400, "bc": 200, "a2c": 6, "reinforce": 6,
              "dagger": 6}
 RUN_LR = {"perception": 3e-3, "vae": 1e-3, "imagery": 3e-3, "qa": 3e-3, "bc": 3e-3, "a2c": 1e-3, "reinforce": 1e-3,
           "dagger": 1e-3}
@@ -59,10 +60,12 @@ def run_config(variant="mind", **extra):
 
 # what the fixture run adds: its 200 updates of bc and imagery read the cache of every path pose
 FIXTURE_CACHE = {"bc.cache": True, "imagery.cache": True}
+# the fixture's perception learns from 16 frames an update (other tests' brief perception runs keep 4)
+FIXTURE_PERCEPTION = {"perception.batch_size": 16}
 
 
 def fixture_config(**extra):
-    return run_config("mind", **FIXTURE_CACHE, **extra)
+    return run_config("mind", **FIXTURE_CACHE, **FIXTURE_PERCEPTION, **extra)
 
 
 # bc with a curriculum that advances at every check (shared by the curriculum and resume tests)
