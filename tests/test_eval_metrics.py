@@ -121,6 +121,40 @@ def test_success_oracle_success_and_spl_by_hand(metrics_fn):
     np.testing.assert_array_equal(wide["success"], [1, 1, 0, 1])
 
 
+def test_an_expert_that_stops_one_step_short(metrics_fn):
+    """The expert's walk to a target 2 m ahead, and the same walk stopping one forward (0.25 m)
+    short, a 9-degree turn on the spot, or two forwards short: against the NumPy reference, and by
+    hand. One forward short still succeeds at the 0.5 m radius (d_T 0.25 m, SPL 1: a shorter path
+    than d_0 is no detour) but not at 0.2 m; two forwards short (0.5 m) sits on the radius."""
+    T_ = 9
+    x = np.zeros((4, T_ + 1))
+    steps = np.arange(1, T_ + 1) * 0.25
+    x[0, 1:] = np.minimum(steps, 2.0)  # 8 forwards, then the stop
+    x[1, 1:] = np.minimum(steps, 1.75)  # 7 forwards: one short
+    x[2, 1:] = np.minimum(steps, 2.0)  # 8 forwards and a turn on the spot (the pose does not move)
+    x[3, 1:] = np.minimum(steps, 1.5)  # 6 forwards: two short
+    xy = np.stack([x, np.zeros_like(x)], -1)
+    dist = np.abs(2.0 - x)
+    n = np.array([8, 7, 9, 6])
+    stopped = np.ones(4, bool)
+    room, logits, answer = np.zeros((4, T_ + 1), bool), np.zeros((4, 3)), np.zeros(4, np.int32)
+    m = {k: np.asarray(v) for k, v in metrics_fn(dist, n, stopped, room, logits, answer, xy).items()}
+    ref = reference(dist, n, stopped, room, logits, answer, xy)
+    for k in METRIC_NAMES:
+        np.testing.assert_allclose(m[k], ref[k], rtol=1e-6, atol=1e-6, err_msg=k)
+    np.testing.assert_allclose(m["d_T"], [0, 0.25, 0, 0.5], atol=1e-6)
+    np.testing.assert_allclose(m["d_min"], [0, 0.25, 0, 0.5], atol=1e-6)
+    np.testing.assert_array_equal(m["success"], [1, 1, 1, 1])
+    np.testing.assert_allclose(m["spl"], [1, 1, 1, 1], atol=1e-6)
+    np.testing.assert_array_equal(m["stop"], [1, 1, 1, 1])
+    tight = jax.jit(episode_metrics, static_argnames="success_radius")(dist, n, stopped, room, logits, answer, xy,
+                                                                         success_radius=0.2)
+    tight_ref = reference(dist, n, stopped, room, logits, answer, xy, radius=0.2)
+    np.testing.assert_array_equal(tight["success"], [1, 0, 1, 0])
+    np.testing.assert_array_equal(tight["success"], tight_ref["success"])
+    np.testing.assert_allclose(tight["spl"], tight_ref["spl"], atol=1e-6)
+
+
 def test_rank_matches_scipy_with_ties(rank_fn):
     rng = np.random.default_rng(0)
     logits = rng.integers(0, 4, size=(64, 7)).astype(np.float32)  # many ties

@@ -132,11 +132,14 @@ CHECK_RUNS = {table1: _table1_runs, ablation: _ablation_runs, fewshot: lambda ou
               mind_vs_pacman: _mind_vs_pacman_runs}
 
 
+# the default run keeps ablation's smoke (every part of an experiment: runs, claims, intervals,
+# report, results pages, the restart); the other three cost 450, 185 and 55 s on CI: --slow
 @pytest.mark.parametrize("module, n_rows, pictures", [
-    (table1, 13, ()),
+    pytest.param(table1, 13, (), marks=pytest.mark.slow),
     (ablation, 5, ("ablation.png",)),
-    (fewshot, 0, ("fewshot_accuracy.png", "fewshot_d_delta.png", "learning_curves.png")),
-    (mind_vs_pacman, 10, ()),
+    pytest.param(fewshot, 0, ("fewshot_accuracy.png", "fewshot_d_delta.png", "learning_curves.png"),
+                 marks=pytest.mark.slow),
+    pytest.param(mind_vs_pacman, 10, (), marks=pytest.mark.slow),
 ])
 def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
     out = str(tmp_path / module.__name__.rsplit(".", 1)[1])
@@ -168,6 +171,15 @@ def test_experiment_smoke(module, n_rows, pictures, tiny, mind_run, tmp_path):
                     for m, cell in cells.items():
                         assert cell["mean"] is None or cell["interval"][0] <= cell["mean"] <= cell["interval"][1], \
                             (field, name, lv, m)
+        if module is table1:  # the scripted rows by their definitions
+            oracle = saved["rows"][table1.ORACLE][0]["T-10"]
+            # from T-10 the expert's path reaches the target's position within the smoke's 10 actions
+            assert oracle["n"] > 0 and oracle["d_T"] < 0.125, oracle
+            for field in fields:
+                for lv, agg in saved[field]["forward-only"][0].items():
+                    if agg["n"]:  # walks ahead to the end of its actions and never stops
+                        assert agg["stop"] == 0 and agg["episode_length"] == budget("smoke").eval_max_actions, \
+                            (field, lv, agg)
         n_eps = len(saved["episodes"]["index"]["question"])
         assert n_eps == 3 * budget("smoke").eval_limit  # every evaluated question at every level
     else:

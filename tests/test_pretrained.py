@@ -19,6 +19,7 @@ from mindjax import load_pretrained
 from mindjax.cli import EXIT_REFUSED, main
 from mindjax.data import load_dataset
 from mindjax.eval.evaluate import evaluate
+from mindjax.eval.intervals import paired_difference
 from mindjax.pretrained import REFERENCE_FIELDS, WEIGHTS, available, manifest, reference_of
 
 NAMES = ("mind-small", "pacman-small")
@@ -78,6 +79,19 @@ def test_a_shipped_agent_does_what_its_figures_say(evaluated, name):
     assert agent["accuracy"] > chance + 0.05, (agent["accuracy"], chance)
     assert agent["d_T"] < walker["d_T"], (agent["d_T"], walker["d_T"])
     assert agent["accuracy"] > walker["accuracy"], (agent["accuracy"], walker["accuracy"])
+
+
+def test_the_shipped_pacman_walks_closer_than_the_random_walker_beyond_its_noise(evaluated):
+    """Closed loop, on houses it never trained on: PACMAN after REINFORCE ends nearer the target than
+    the random walker behind the same answerer, with the 95% interval of the paired difference in
+    d_T (a bootstrap over the questions) below zero: measured -0.42 m [-0.71, -0.10]. (mind-small
+    ties the walker on these 43 questions; the fixture run's navigators, 200 bc updates on the tiny
+    preset, tie it too: docs/log.md.) A navigator that ignored what it sees, or a walk scored
+    against the wrong target, would not."""
+    info, res, rnd = evaluated["pacman-small"]
+    d = paired_difference([res], [rnd], "d_T", higher_is_better=False, names=("pacman-small", "random"))
+    assert d["a"]["n"] == d["b"]["n"] > 100
+    assert d["interval"][1] < 0, d
 
 
 def test_eval_and_viz_of_a_shipped_agent(tiny, tmp_path):

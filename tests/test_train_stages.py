@@ -532,3 +532,54 @@ def test_curriculum_plateau_advances_a_level_that_stopped_improving():
         e, _, forced = curriculum_update(e, jnp.float32(0.5), jnp.int32(t), cfg0, 200)
         assert not bool(forced)
     assert int(e.level) == 5
+
+
+def _numpy_returns(rewards, done, gamma):
+    """Monte-Carlo discounted returns, a plain loop: G_t = r_t + gamma (1 - done_t) G_{t+1}."""
+    g, out = np.zeros(rewards.shape[1]), np.zeros_like(rewards)
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        g = rewards[t] + gamma * (1.0 - done[t]) * g
+        out[t] = g
+    return out
+
+
+def test_rl_policy_gradients_climb_the_numpy_advantage_surrogate(ds, mind_run, tmp_path):
+    """On one batch of episodes rolled out by bc's navigator, the gradient each RL stage's loss
+    hands the policy (entropy and value terms off) points along the policy-gradient surrogate
+    J = mean(A_t log pi(a_t)) whose advantages come from a NumPy loop over the rollout's rewards
+    (a2c: G_t - V(s_t), the paper's lambda = 1; reinforce: G_t - b, b = 0 before the first
+    update), and a small step along it raises J. A flipped advantage, return or policy-loss sign
+    reverses both; a return that ignores the episode ends or the discount bends the gradient."""
+    from mindjax.train import a2c, reinforce, rl
+
+    cfg = th.run_config("mind", **{"a2c.entropy_coef": 0.0, "a2c.value_coef": 0.0, "reinforce.entropy_coef": 0.0})
+    with build_stage("a2c", ds, str(tmp_path / "a2c"), cfg, init_from=mind_run) as built:
+        trained, frozen, ctx = built.state.params, built.frozen, built.ctx
+        batch = built.batches.batch_at(0)
+    everything = {**frozen, **trained}
+    data = jax.jit(lambda p, b, k: rl.prepare(ctx, p, None, b, k))(everything, batch, jax.random.key(3))
+    traj = jax.device_get(data.traj)
+    mask = np.asarray(traj.active & np.asarray(data.valid)[None], np.float64)
+    assert mask.sum() >= 8
+    logp_of = jax.jit(lambda p: rl.log_probs(ctx, {**frozen, **p}, data))
+    _, _, values, _ = jax.device_get(logp_of(trained))
+    returns = _numpy_returns(np.asarray(traj.rewards, np.float64), np.asarray(traj.done, np.float64),
+                             float(cfg.a2c.gamma))
+    flat = lambda tree: np.concatenate([np.ravel(x) for x in jax.tree.leaves(tree)]).astype(np.float64)  # noqa: E731
+
+    def surrogate(p, adv):
+        return jnp.sum(jnp.asarray(adv, jnp.float32) * logp_of(p)[0] * mask) / mask.sum()
+
+    for name, mod, scfg, adv in (("a2c", a2c, cfg.a2c, returns - np.asarray(values, np.float64)),
+                                 ("reinforce", reinforce, cfg.reinforce, returns)):
+        sctx = dataclasses.replace(ctx, config=scfg)
+        extra = reinforce.init_extra(sctx, everything) if mod is reinforce else None
+        g_loss = jax.grad(lambda p: mod.loss(sctx, {**frozen, **p}, extra, data, None)[0])(trained)
+        g_ref = jax.grad(surrogate)(trained, adv)
+        a, b = -flat(g_loss), flat(g_ref)
+        assert np.linalg.norm(b) > 0, name
+        cos = a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
+        assert cos > 0.99, (name, cos)
+        step = jax.tree.map(lambda x, g: x - 1e-2 * g / np.linalg.norm(a), trained, g_loss)
+        before, after = float(surrogate(trained, adv)), float(surrogate(step, adv))
+        assert after > before, (name, before, after)
