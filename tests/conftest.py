@@ -119,6 +119,22 @@ def _order(item):
     return 3 if "mind_run" in names else 2 if names & {"tiny", "ds"} else 1
 
 
+def pytest_addoption(parser):
+    parser.addoption("--slow", action="store_true",
+                     help="also run the tests marked slow (the experiments' smoke runs, the benchmark "
+                          "scripts' runs): the full suite, about twice the default's time")
+
+
+def _deselect_slow(config, items):
+    """Without --slow, the tests marked slow are deselected (pytest counts them in its summary)."""
+    if config.getoption("--slow"):
+        return
+    slow = [i for i in items if i.get_closest_marker("slow") is not None]
+    if slow:
+        config.hook.pytest_deselected(items=slow)
+        items[:] = [i for i in items if i.get_closest_marker("slow") is None]
+
+
 def pytest_collection_modifyitems(config, items):
     """The tests of a module with a module-scoped fixture run on one xdist worker (pyproject's
     `--dist loadgroup`): the fixture is then built, and its functions compiled, once, and two
@@ -127,6 +143,7 @@ def pytest_collection_modifyitems(config, items):
     worker that takes the smoke runs first builds the dataset and the fixture run, while the other
     runs the tests that need neither, then those of the dataset; the fixture run's readers come
     last, when it is built, so that no worker waits for it."""
+    _deselect_slow(config, items)
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
         defs = info.name2fixturedefs.values() if info is not None else ()
@@ -188,6 +205,7 @@ def pytest_sessionfinish(session, exitstatus):
     root = str(_shared_root(cfg._tmp_path_factory))
     env = {**os.environ, _RETRY_ROOT: root}
     rc = subprocess.call([sys.executable, "-m", "pytest", "-n", "0", "-q", "-p", "no:cacheprovider",
+                          *(["--slow"] if cfg.getoption("--slow") else []),
                           "--rootdir", str(cfg.rootpath), *crashed], cwd=str(cfg.rootpath), env=env)
     say(f"mindjax: the retry {'passed' if rc == 0 else f'failed (exit {rc})'}")
     # the session counted the crash as a failure before the report was marked a rerun

@@ -10,6 +10,9 @@ suite's compile cache warm about 120 s in all at load 3-4 (train_throughput 55 s
 105 s of CPU either way); about 7.5 minutes cold, most of it compiling train_throughput's updates
 (3 minutes) and the paper-size models (1.5 minutes). The two generation scripts add about 80 s
 (their Demonstrator's compilation; generate_ab compiles it twice, the second from the cache).
+The default run keeps the env_step, render and soak scripts' runs; the others (train_throughput
+150 s on CI, map_navigator 90, eval_throughput 70, models 50, the generation scripts) are marked
+slow: `pytest --slow`.
 """
 
 import json
@@ -61,6 +64,7 @@ def test_env_step(tmp_path):
     assert r["target"]["met"] is None  # the target's batch (64) was not run
 
 
+@pytest.mark.slow
 def test_eval_throughput(tmp_path, tiny):
     r = run_benchmark(tmp_path, "eval_throughput", "--data", tiny, "--batch", "1", "--limit", "1", "--repeats", "1")
     assert r["episodes"] > 0 and r["driver"] == "expert"  # episodes: the question's at each spawn level
@@ -72,6 +76,7 @@ def test_eval_throughput(tmp_path, tiny):
     assert r["same_metrics"] is True  # the expert is deterministic: both settings walk the same episodes
 
 
+@pytest.mark.slow
 def test_models(tmp_path):
     r = run_benchmark(tmp_path, "models", "--batch", "1", "--size", "16", "--repeats", "1")
     assert r["batch"] == 1 and r["image_size"] == 16
@@ -98,6 +103,7 @@ def test_soak(tmp_path):
     assert set(r["worst"]) == {"house_seed", "action", "pose"}
 
 
+@pytest.mark.slow
 def test_generate_phases(tmp_path):
     r = run_benchmark(tmp_path, "generate_phases", "--preset", "tiny", "--houses", "2")
     assert r["houses"] == 2 and len(r["per_house"]) == 2 and r["steady_houses"] == 1
@@ -107,6 +113,7 @@ def test_generate_phases(tmp_path):
     assert sum(r["phases_share"].values()) == pytest.approx(1.0, abs=0.02)
 
 
+@pytest.mark.slow
 def test_generate_ab_against_this_checkout(tmp_path):
     # the base is this checkout itself: the two Demonstrators are the same code, so every house's
     # outputs must be bitwise equal (the field a real before/after comparison rests on)
@@ -130,6 +137,7 @@ A2C_FIELDS = ("env_frames_per_s", "env_share", "ratio_vs_env_only", "ratio_vs_en
               "active_env_frames_per_s", "loader_s")
 
 
+@pytest.mark.slow
 def test_train_throughput(tmp_path, tiny):
     r = run_benchmark(tmp_path, "train_throughput", "--data", tiny, *TRAIN_FLAGS)
     assert {"environment", "settings", "dataset", "notes", "total_s"} <= set(r)
@@ -200,6 +208,7 @@ def check_stages(r):
     assert len(rows) == 5 and rows[2].startswith("| small | qa | pacman | 1 | cached |")
 
 
+@pytest.mark.slow
 def test_map_navigator(tmp_path, tiny, mind_run):
     r = run_benchmark(tmp_path, "map_navigator", "--data", tiny, "--run", mind_run, "--limit", "2", "--batch", "2",
                       "--max-actions", "8", "--levels", "0", "--headings", "random", "--segmentation", "true",

@@ -21,6 +21,7 @@ def _config(out, run):
         return json.load(f)
 
 
+@pytest.mark.slow  # 135 s on CI: the levers experiment end to end
 def test_levers_smoke(tiny, tmp_path):
     out = str(tmp_path / "levers")
     res = levers.run(out, "smoke", data=tiny, quiet=True, seeds=[0])
