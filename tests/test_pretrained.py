@@ -19,7 +19,7 @@ from mindjax import load_pretrained
 from mindjax.cli import EXIT_REFUSED, main
 from mindjax.data import load_dataset
 from mindjax.eval.evaluate import evaluate
-from mindjax.eval.intervals import paired_difference
+from mindjax.eval.intervals import episode_arrays, paired_difference
 from mindjax.pretrained import REFERENCE_FIELDS, WEIGHTS, available, manifest, reference_of
 
 NAMES = ("mind-small", "pacman-small")
@@ -89,7 +89,8 @@ def test_the_shipped_pacman_walks_closer_than_the_random_walker_beyond_its_noise
     preset, tie it too: docs/log.md.) A navigator that ignored what it sees, or a walk scored
     against the wrong target, would not."""
     info, res, rnd = evaluated["pacman-small"]
-    d = paired_difference([res], [rnd], "d_T", higher_is_better=False, names=("pacman-small", "random"))
+    d = paired_difference([episode_arrays(res)], [episode_arrays(rnd)], "d_T", higher_is_better=False,
+                          names=("pacman-small", "random"))
     assert d["a"]["n"] == d["b"]["n"] > 100
     assert d["interval"][1] < 0, d
 
