@@ -27,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 import orbax.checkpoint as ocp
 
+from mindjax.data.storage import file_sha256
+
 
 @flax.struct.dataclass
 class TrainState:
@@ -220,14 +222,6 @@ def _hashed(rel: str) -> bool:
     return rel != FILES and rel.split(os.sep, 1)[0] not in _UNHASHED
 
 
-def _sha256_file(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _file_table(folder: str) -> dict:
     out = {}
     for root, _, files in os.walk(folder):
@@ -235,7 +229,7 @@ def _file_table(folder: str) -> dict:
             path = os.path.join(root, name)
             rel = os.path.relpath(path, folder)
             if _hashed(rel):
-                out[rel] = [os.path.getsize(path), _sha256_file(path)]
+                out[rel] = [os.path.getsize(path), file_sha256(path)]
     return out
 
 
@@ -321,7 +315,7 @@ class Checkpoints:
                 problems.append(f"{rel} (missing)")
             elif os.path.getsize(path) != size:
                 problems.append(f"{rel} ({os.path.getsize(path)} of {size} bytes)")
-            elif _sha256_file(path) != digest:
+            elif file_sha256(path) != digest:
                 problems.append(f"{rel} (contents changed)")
         return problems
 
