@@ -295,8 +295,8 @@ def _pooled(cfg, seed, partial, todo, workers):
             try:
                 yield fut.result()
             except cf.process.BrokenProcessPool:
-                lost = sorted(int(os.path.basename(p)[6:11]) for p in glob.glob(os.path.join(partial, "house_*.started"))
-                              if _read_partial(partial, int(os.path.basename(p)[6:11])) is None)
+                held = (int(os.path.basename(p)[6:11]) for p in glob.glob(os.path.join(partial, "house_*.started")))
+                lost = sorted(i for i in held if _read_partial(partial, i) is None)
                 done = sum(_read_partial(partial, i) is not None for i in range(cfg.n_houses))
                 what = f"house {lost[0]}" if len(lost) == 1 else f"houses {lost}" if lost else "a house"
                 raise WorkerLostError(
