@@ -74,11 +74,22 @@ def _build_once(tmp_path_factory, name, build):
 def tiny(tmp_path_factory):
     """The tiny preset dataset (seed 0), generated once per test session and shared by the xdist
     workers. Tests only read it (copy it to damage it)."""
-    from mindjax.data import preset
+    from mindjax.data import DatasetError, load_dataset, preset
     from mindjax.data.generate import generate
 
     def build(out):
-        generate(str(out), preset("tiny"), seed=0, workers=1, progress=False, overwrite=True)
+        from mindjax.pretrained import SHIPPED_DATA
+
+        # the package ships this very dataset (tests/test_pretrained.py checks, under --slow, that
+        # the code generates it byte for byte): a copy costs nothing, its generation 90-120 s of
+        # the worker that then builds the fixture run; a copy that this code no longer loads (a new
+        # dataset format) is generated instead
+        try:
+            load_dataset(SHIPPED_DATA)
+        except (DatasetError, OSError, ValueError):
+            generate(str(out), preset("tiny"), seed=0, workers=1, progress=False, overwrite=True)
+        else:
+            shutil.copytree(SHIPPED_DATA, out)
 
     return str(_build_once(tmp_path_factory, "mindjax_data_tiny", build))
 
@@ -210,3 +221,38 @@ def pytest_sessionfinish(session, exitstatus):
     say(f"mindjax: the retry {'passed' if rc == 0 else f'failed (exit {rc})'}")
     # the session counted the crash as a failure before the report was marked a rerun
     session.exitstatus = pytest.ExitCode.OK if rc == 0 else pytest.ExitCode.TESTS_FAILED
+
+
+
+# ----------------------------------------------------------------------------- where the time goes
+
+# MINDJAX_TEST_COMPILE_LOG=FILE: how much of each test phase (setup, call, teardown) was JAX
+# tracing and lowering ("trace") and XLA compilation ("compile"; a persistent-cache hit costs
+# none), one JSON line per phase appended to FILE by every worker (not their subprocesses): it
+# splits a slow test into compiling and running
+_COMPILE_LOG = os.environ.get("MINDJAX_TEST_COMPILE_LOG")
+_EVENTS = {"/jax/core/compile/backend_compile_duration": "compile",  # jax._src.dispatch's names
+           "/jax/core/compile/jaxpr_trace_duration": "trace",
+           "/jax/core/compile/jaxpr_to_mlir_module_duration": "trace"}
+_compiled = {"compile": 0.0, "trace": 0.0}
+
+
+def _on_duration(event, duration, **_):
+    if event in _EVENTS:
+        _compiled[_EVENTS[event]] += duration
+
+
+if _COMPILE_LOG:
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    yield
+    if _COMPILE_LOG:
+        import json
+
+        with open(_COMPILE_LOG, "a") as f:
+            f.write(json.dumps({"test": item.nodeid, "phase": call.when, "duration": round(call.duration, 3),
+                                **{k: round(v, 3) for k, v in _compiled.items()}}) + "\n")
+        _compiled.update(compile=0.0, trace=0.0)

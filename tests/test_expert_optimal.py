@@ -201,7 +201,12 @@ def test_plans_replay_exactly_in_the_physics(house):
         assert abs((end[2] - targets[i, 2] + np.pi) % (2 * np.pi) - np.pi) <= TURN / 2 + 1e-3, i
 
 
-def test_batched_plans_are_bitwise_the_single_search(house):
+# each configuration compiles both searches (about 25 s on CI): by default the one whose layers
+# overflow the frontier, where the pooled search's order matters most; --slow adds the dataset's
+# frontier and the budget that ends searches unfinished
+@pytest.mark.parametrize("budget, frontier", [
+    pytest.param(L, 8192, marks=pytest.mark.slow), (L, 48), pytest.param(25, 8192, marks=pytest.mark.slow)])
+def test_batched_plans_are_bitwise_the_single_search(house, budget, frontier):
     """`plan_paths` (the searches of a batch on one shared pool of frontier poses) gives bitwise the
     plans `plan_path` gives each pair alone: with the dataset's frontier, with a frontier so small
     that layers overflow it (then the first `frontier` poses of a layer are kept, in the single
@@ -218,16 +223,15 @@ def test_batched_plans_are_bitwise_the_single_search(house):
     clear = clearance_field(scene)
     active = np.ones(10, bool)
     active[[4, 9]] = False
-    for budget, frontier in ((L, 8192), (L, 48), (25, 8192)):
-        one = jax.jit(jax.vmap(lambda s, t: plan_path(scene, clear, s, t, PHYS, budget, frontier=frontier)))
-        pooled = jax.jit(lambda s, t, a: plan_paths(scene, clear, s, t, PHYS, budget, frontier=frontier, active=a))
-        want, got = jax.device_get(one(starts, targets)), jax.device_get(pooled(starts, targets, active))
-        if frontier == 48:
-            assert want.overflow.any(), "the small frontier overflows"
-        if budget == 25:
-            assert not want.found.all(), "the small budget ends some searches unfinished"
-        assert got.n_actions[3] == 1 and got.found[3]
-        for f in ("actions", "n_actions", "found", "overflow", "frontier_peak", "end_pose"):
-            a, b = np.asarray(getattr(want, f))[active], np.asarray(getattr(got, f))[active]
-            assert a.tobytes() == b.tobytes(), (budget, frontier, f)
-        assert not got.found[~active].any() and (got.actions[~active] == -1).all()
+    one = jax.jit(jax.vmap(lambda s, t: plan_path(scene, clear, s, t, PHYS, budget, frontier=frontier)))
+    pooled = jax.jit(lambda s, t, a: plan_paths(scene, clear, s, t, PHYS, budget, frontier=frontier, active=a))
+    want, got = jax.device_get(one(starts, targets)), jax.device_get(pooled(starts, targets, active))
+    if frontier == 48:
+        assert want.overflow.any(), "the small frontier overflows"
+    if budget == 25:
+        assert not want.found.all(), "the small budget ends some searches unfinished"
+    assert got.n_actions[3] == 1 and got.found[3]
+    for f in ("actions", "n_actions", "found", "overflow", "frontier_peak", "end_pose"):
+        a, b = np.asarray(getattr(want, f))[active], np.asarray(getattr(got, f))[active]
+        assert a.tobytes() == b.tobytes(), (budget, frontier, f)
+    assert not got.found[~active].any() and (got.actions[~active] == -1).all()

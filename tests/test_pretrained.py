@@ -41,15 +41,43 @@ def evaluated(tiny):
     return out
 
 
-def test_the_shipped_dataset_is_the_one_the_code_generates(tiny):
+def test_a_shipped_house_is_the_one_the_code_generates(tiny):
+    """The suite's `tiny` fixture is the shipped copy (tests/conftest.py), so one of its held-out
+    houses is generated again here: the same scene, and each shipped question of it among the
+    generated ones, in order, with the same expert path (the dataset keeps the balanced subset).
+    The whole dataset, byte for byte: the --slow test below."""
+    from mindjax.data import preset
+    from mindjax.data.generate import process_house
     from mindjax.pretrained import SHIPPED_DATA, tiny_dataset
 
+    assert tiny_dataset() == SHIPPED_DATA  # so eval --pretrained waits for no generation
+    sp = load_dataset(tiny)["test"]
+    local = int(np.argmax(np.bincount(sp.questions["house"])))  # the house with the most questions
+    index = int(sp.house_seed[local])  # seed 0: a house's seed is its index
+    made = process_house(preset("tiny"), 0, index)
+    for f, arr in made["scene"].items():
+        np.testing.assert_array_equal(np.asarray(arr), sp.scenes[f][local], err_msg=f)
+    fields = ("actions", "n_actions", "start_pose", "target_pose", "expert_poses", "final_pose")
+    key = lambda text, arrays, i: (text, *(np.asarray(arrays[f][i]).tobytes() for f in fields))
+    generated = [key(t, made["questions"], i) for i, t in enumerate(made["questions"]["text"])]
+    rows = np.flatnonzero(sp.questions["house"] == local)
+    shipped = [key(sp.text[i], sp.questions, i) for i in rows]
+    assert len(shipped) >= 5
+    at = [generated.index(k) if k in generated else -1 for k in shipped]
+    assert -1 not in at, [sp.text[i] for i, a in zip(rows, at) if a < 0]
+    assert at == sorted(at)
+
+
+@pytest.mark.slow  # 90-120 s: the tiny preset generated in full
+def test_the_shipped_dataset_is_the_one_the_code_generates(tmp_path):
+    from mindjax.data import preset
+    from mindjax.data.generate import generate
+    from mindjax.pretrained import SHIPPED_DATA
+
+    made = generate(str(tmp_path / "tiny"), preset("tiny"), seed=0, workers=2, progress=False)
     with open(os.path.join(SHIPPED_DATA, "manifest.json")) as f:
         shipped = json.load(f)
-    with open(os.path.join(tiny, "manifest.json")) as f:
-        made = json.load(f)  # the suite's own generation of the tiny preset, seed 0
     assert shipped["files"] == made["files"] and shipped["config"] == made["config"] and shipped["seed"] == made["seed"]
-    assert tiny_dataset() == SHIPPED_DATA  # so eval --pretrained waits for no generation
 
 
 def test_the_shipped_agents_are_listed_and_an_unknown_name_lists_them(capsys):
@@ -95,6 +123,9 @@ def test_the_shipped_pacman_walks_closer_than_the_random_walker_beyond_its_noise
     assert d["interval"][1] < 0, d
 
 
+# 72 s on CI: the two commands end to end (by default: loading, the refusals and the shipped
+# figures above): --slow
+@pytest.mark.slow
 def test_eval_and_viz_of_a_shipped_agent(tiny, tmp_path):
     out = tmp_path / "ev"
     assert main(["eval", "--pretrained", "mind-small", "--data", tiny, "--limit", "4", "--out", str(out),
