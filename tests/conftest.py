@@ -228,18 +228,21 @@ def pytest_sessionfinish(session, exitstatus):
 
 # MINDJAX_TEST_COMPILE_LOG=FILE: how much of each test phase (setup, call, teardown) was JAX
 # tracing and lowering ("trace") and XLA compilation ("compile"; a persistent-cache hit costs
-# none), one JSON line per phase appended to FILE by every worker (not their subprocesses): it
-# splits a slow test into compiling and running
+# none) with the programs that took longest, one JSON line per phase appended to FILE by every
+# worker (not their subprocesses): it splits a slow test into compiling and running
 _COMPILE_LOG = os.environ.get("MINDJAX_TEST_COMPILE_LOG")
 _EVENTS = {"/jax/core/compile/backend_compile_duration": "compile",  # jax._src.dispatch's names
            "/jax/core/compile/jaxpr_trace_duration": "trace",
            "/jax/core/compile/jaxpr_to_mlir_module_duration": "trace"}
 _compiled = {"compile": 0.0, "trace": 0.0}
+_programs = {}  # the compiled functions' names: seconds
 
 
-def _on_duration(event, duration, **_):
+def _on_duration(event, duration, fun_name=None, **_):
     if event in _EVENTS:
         _compiled[_EVENTS[event]] += duration
+        if _EVENTS[event] == "compile" and fun_name:
+            _programs[fun_name] = _programs.get(fun_name, 0.0) + duration
 
 
 if _COMPILE_LOG:
@@ -253,6 +256,9 @@ def pytest_runtest_makereport(item, call):
         import json
 
         with open(_COMPILE_LOG, "a") as f:
+            top = sorted(_programs.items(), key=lambda kv: -kv[1])[:8]
             f.write(json.dumps({"test": item.nodeid, "phase": call.when, "duration": round(call.duration, 3),
-                                **{k: round(v, 3) for k, v in _compiled.items()}}) + "\n")
+                                **{k: round(v, 3) for k, v in _compiled.items()},
+                                "programs": {k: round(v, 2) for k, v in top if v >= 0.5}}) + "\n")
         _compiled.update(compile=0.0, trace=0.0)
+        _programs.clear()
