@@ -55,7 +55,6 @@ def finite(entry: dict, *names):
         assert isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v), (name, v)
 
 
-@pytest.mark.slow  # 42 s on CI
 def test_env_step(tmp_path):
     r = run_benchmark(tmp_path, "env_step", "--batches", "1", "--steps", "2", "--repeats", "1")
     assert r["resolution"] == "64x64"

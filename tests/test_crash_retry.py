@@ -7,8 +7,6 @@ import shutil
 import subprocess
 import sys
 
-import pytest
-
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 SUITE = '''
@@ -66,14 +64,12 @@ def test_a_crashed_test_that_passes_on_retry_passes_the_run(tmp_path):
     assert "1 rerun" in summary and "failed" not in summary, summary
 
 
-@pytest.mark.slow  # 14 s on CI (a pytest run of its own); the retry that passes is the default's test
 def test_a_test_that_crashes_again_fails_the_run(tmp_path):
     rc, log, _ = _run(tmp_path, SUITE, ALWAYS)
     assert "retrying the 2 test(s)" in log and "the retry failed" in log, log
     assert rc == 1, log
 
 
-@pytest.mark.slow  # 14 s on CI (a pytest run of its own)
 def test_a_run_with_another_failure_is_not_retried(tmp_path):
     rc, log, summary = _run(tmp_path, SUITE, FAILING)
     assert rc == 1, log

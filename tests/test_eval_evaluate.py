@@ -125,8 +125,6 @@ def test_a_limited_evaluation_spreads_its_questions_over_the_split(setup):
         evaluated_questions(idx, 0)
 
 
-# 49 s on CI: an experiment's cache (the smoke runs of tests/test_experiments.py use it): --slow
-@pytest.mark.slow
 def test_an_experiments_cached_evaluation_is_of_the_questions_it_names(tmp_path, tiny, mind_run, monkeypatch):
     """`Experiment.evaluate` reuses its cached aggregate only for the same questions (and actions
     and seed): a budget that evaluates other questions evaluates again, never reads the old file."""
@@ -148,9 +146,7 @@ def test_an_experiments_cached_evaluation_is_of_the_questions_it_names(tmp_path,
     assert calls == [smoke.eval_limit, smoke.eval_limit - 1]
 
 
-# the expert from its own heading (31 s on CI) is the easy case of the other two: --slow
-@pytest.mark.parametrize("driver, heading", [pytest.param("expert", "expert", marks=pytest.mark.slow),
-                                             ("expert", "random"), ("agent", "expert")])
+@pytest.mark.parametrize("driver, heading", [("expert", "expert"), ("expert", "random"), ("agent", "expert")])
 def test_the_stream_gives_the_lockstep_metrics(setup, driver, heading):
     """Streamed through 8 slots (each taking the next of 16 episodes a level once its own ends), the
     episodes end as the lockstep batches end them: every metric of every valid episode agrees."""

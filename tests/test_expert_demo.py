@@ -116,8 +116,6 @@ def test_a_policy_that_never_stops_runs_every_step(expert_runs):
     assert int(final.info["steps"]) == 20
 
 
-# 44 s on CI: the demo command end to end (the expert it drives is tested above): --slow
-@pytest.mark.slow
 def test_demo_writes_pictures_and_refuses_to_overwrite(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["demo", "--out", str(out), "--seed", "4", "--steps", "40", "--resolution", "24", "--quiet"]) == 0

@@ -257,9 +257,6 @@ def test_map_inputs_name_the_question_object_and_the_cameras_classes(ds):
         assert len(own) and np.all(boxes[k][own] == target[k])
 
 
-# 87 s on CI; by default the map rollout is tested above and the driver behind `viz episode` in
-# tests/test_viz_map.py: --slow
-@pytest.mark.slow
 def test_map_driver_evaluation_runs_that_navigator_and_the_runs_answerer(ds, easy_run, mind_run, tmp_path, capsys):
     """`evaluate(driver="map-truth")` is the map navigator from the evaluation's spawns: where its
     rollout took no random move, each episode's d_T, actions and stop are the direct rollout's

@@ -123,9 +123,6 @@ def test_the_shipped_pacman_walks_closer_than_the_random_walker_beyond_its_noise
     assert d["interval"][1] < 0, d
 
 
-# 72 s on CI: the two commands end to end (by default: loading, the refusals and the shipped
-# figures above): --slow
-@pytest.mark.slow
 def test_eval_and_viz_of_a_shipped_agent(tiny, tmp_path):
     out = tmp_path / "ev"
     assert main(["eval", "--pretrained", "mind-small", "--data", tiny, "--limit", "4", "--out", str(out),
