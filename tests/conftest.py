@@ -72,8 +72,8 @@ def _build_once(tmp_path_factory, name, build):
 
 @pytest.fixture(scope="session")
 def tiny(tmp_path_factory):
-    """The tiny preset dataset (seed 0), generated once per test session and shared by the xdist
-    workers. Tests only read it (copy it to damage it)."""
+    """The tiny preset dataset (seed 0), made once per test session (copied from the package) and
+    shared by the xdist workers. Tests only read it (copy it to damage it)."""
     from mindjax.data import DatasetError, load_dataset, preset
     from mindjax.data.generate import generate
 

@@ -68,7 +68,7 @@ def test_a_shipped_house_is_the_one_the_code_generates(tiny):
     assert at == sorted(at)
 
 
-@pytest.mark.slow  # 90-120 s: the tiny preset generated in full
+@pytest.mark.slow  # the tiny preset generated in full: about 100 s with a cold compilation cache, 31 s warm
 def test_the_shipped_dataset_is_the_one_the_code_generates(tmp_path):
     from mindjax.data import preset
     from mindjax.data.generate import generate
