@@ -81,8 +81,8 @@ def tiny(tmp_path_factory):
         from mindjax.pretrained import SHIPPED_DATA
 
         # the package ships this very dataset (tests/test_pretrained.py checks, under --slow, that
-        # the code generates it byte for byte): a copy costs nothing, its generation 90-120 s of
-        # the worker that then builds the fixture run; a copy that this code no longer loads (a new
+        # the code generates it byte for byte): a copy costs nothing, its generation about 100 s
+        # of the worker that then builds the fixture run; a copy that this code no longer loads (a new
         # dataset format) is generated instead
         try:
             load_dataset(SHIPPED_DATA)
@@ -221,7 +221,6 @@ def pytest_sessionfinish(session, exitstatus):
     say(f"mindjax: the retry {'passed' if rc == 0 else f'failed (exit {rc})'}")
     # the session counted the crash as a failure before the report was marked a rerun
     session.exitstatus = pytest.ExitCode.OK if rc == 0 else pytest.ExitCode.TESTS_FAILED
-
 
 
 # ----------------------------------------------------------------------------- where the time goes
